@@ -1,0 +1,27 @@
+"""smppi-gym: MPPI, its smoothing baselines and SMPPI (Kim et al., RA-L 2022) on gymnasium envs.
+
+Importing the package registers its environments (idempotently):
+
+- ``smppi_gym/PendulumSwingUp-v0``
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+__version__ = "0.1.0"
+
+
+def register_envs() -> None:
+    """Register the package's env ids with gymnasium; a second call does nothing."""
+    if "smppi_gym/PendulumSwingUp-v0" not in gym.registry:
+        gym.register(
+            id="smppi_gym/PendulumSwingUp-v0",
+            entry_point="smppi_gym.envs.pendulum:PendulumSwingUpEnv",
+            max_episode_steps=1000,
+        )
+
+
+register_envs()
+
+__all__ = ["__version__", "register_envs"]

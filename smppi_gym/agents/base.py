@@ -1,0 +1,38 @@
+"""The Agent protocol every policy in the package follows."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """A policy for a gymnasium loop.
+
+    ``act`` must work without ``info``; an agent may use it when given (an MPC agent can learn
+    from it that the env moved the system, e.g. put the kart back at the start).
+    """
+
+    name: str
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (clear plans and histories); reseed if ``seed`` is given."""
+        ...
+
+    def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        """The action for observation ``obs``, as a float array in the env's action units."""
+        ...
+
+
+def check_observation(obs: Any, shape: tuple[int, ...], agent: str) -> np.ndarray:
+    """``obs`` as a float64 array of ``shape``, or ValueError naming the expected shape."""
+    arr = np.asarray(obs, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{agent}: observation must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(
+            f"{agent}: observation of shape {shape} must be finite, got {arr.tolist()}"
+        )
+    return arr

@@ -1,0 +1,75 @@
+"""MPCAgent: a sampling controller planning through a dynamics model on an env's task."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from smppi_gym.agents.base import check_observation
+from smppi_gym.control.controllers import MPPI, SMPPI, Diagnostics
+
+
+class MPCTask(Protocol):
+    """What an env contributes to MPC: state extraction and bounds (costs go to the controller)."""
+
+    @property
+    def observation_shape(self) -> tuple[int, ...]: ...
+
+    @property
+    def action_dim(self) -> int: ...
+
+    def state_from(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray: ...
+
+
+class OnlineLearner(Protocol):
+    """A model that learns from the transitions the agent sees."""
+
+    def reset(self, seed: int | None = None) -> None: ...
+
+    def add(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> bool: ...
+
+
+class MPCAgent:
+    """controller + task + model, with optional online learning.
+
+    The controller was built with the model's ``step`` as its dynamics and the task's cost. When
+    ``learner`` is given, each ``act`` first records the transition from the previous state and
+    action to the current state, so the model learns from the first step on.
+    """
+
+    def __init__(
+        self,
+        controller: MPPI | SMPPI,
+        task: MPCTask,
+        *,
+        learner: OnlineLearner | None = None,
+        name: str = "mpc",
+    ) -> None:
+        self.controller = controller
+        self.task = task
+        self.learner = learner
+        self.name = name
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def diagnostics(self) -> Diagnostics | None:
+        return self.controller.diagnostics
+
+    def reset(self, seed: int | None = None) -> None:
+        self.controller.reset(seed)
+        if self.learner is not None:
+            self.learner.reset(seed)
+        self._prev = None
+
+    def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        arr = check_observation(obs, self.task.observation_shape, self.name)
+        state = self.task.state_from(arr, info)
+        if self.learner is not None and self._prev is not None:
+            self.learner.add(self._prev[0], self._prev[1], state)
+        dtype = self.controller.dtype
+        action = self.controller.command(torch.as_tensor(state, dtype=dtype)).cpu().numpy()
+        action = action.astype(np.float64)
+        self._prev = (state, action)
+        return action

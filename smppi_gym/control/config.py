@@ -1,0 +1,217 @@
+"""Frozen configs for the sampling controllers; every field has a working default.
+
+Units. Actions are in the env's physical units (N m for the pendulum; rad and m/s for the kart).
+For SMPPI the sampled variable is the action's time derivative, in action units per second, and a
+derivative becomes an action change through ``dt`` (s). ``omega`` weighs squared action changes,
+so it is in cost units per (action unit)^2 and does not depend on ``dt``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+
+UpdateLaw = Literal["plain", "sgf_noise", "sgf_control"]
+Integration = Literal["offset", "cumulative"]
+
+C = TypeVar("C")
+
+
+def _as_matrix(
+    name: str, value: float | Sequence[float] | Sequence[Sequence[float]], m: int
+) -> np.ndarray:
+    """A scalar, a diagonal or a full ``(m, m)`` matrix, as an ``(m, m)`` array."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.eye(m) * float(arr)
+    elif arr.ndim == 1:
+        if arr.shape != (m,):
+            raise ValueError(
+                f"{name} must have {m} diagonal entries (one per action), got {arr.shape}"
+            )
+        arr = np.diag(arr)
+    elif arr.shape != (m, m):
+        raise ValueError(
+            f"{name} must be a scalar, a length-{m} diagonal or ({m}, {m}), got {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _as_vector(name: str, value: float | Sequence[float], m: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (m,)).copy()
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"{name} must not contain NaN, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI (Williams et al.) with the paper's update laws and its ad-hoc action-difference cost.
+
+    Attributes:
+        num_samples: K, sampled control sequences per command.
+        horizon: T, planning steps.
+        temperature: lambda of the softmax ``w = softmax(-(C - min C) / lambda)``.
+        noise_sigma: Sigma of the action noise: scalar, diagonal or full matrix (positive
+            definite), in action units squared.
+        action_low, action_high: box bounds; samples are clamped and the clamped noise is used.
+        control_cost_weight: gamma in ``gamma * sum_t (u_t - mu)' Sigma^-1 eps_t``. ``None`` ties
+            it to ``temperature`` (the paper's form); the authors' pendulum code uses 0.1 with
+            lambda = 10, and ``0`` turns the term off.
+        prior_mean: mu above, the action the importance-sampling prior is centred on. Zero is the
+            paper's; a nominal action (e.g. a cruising speed) stops the control cost from pulling
+            the plan toward zero, which collapsed the weights onto one sample on the kart.
+        initial_action: the value new plan steps start from (after a shift and on reset);
+            defaults to ``prior_mean``.
+        zero_mean_fraction: share of samples drawn around the prior mean instead of around the
+            plan (the authors use 1 %), which keeps an escape route when the plan is poor.
+        update_law: ``plain`` (U += sum w eps), ``sgf_noise`` (U += SGF(sum w eps)) or
+            ``sgf_control`` (U = SGF(U + sum w eps), the applied actions as the filter history).
+        sgf_window, sgf_order: Savitzky-Golay window and polynomial order (authors: 5 and 3).
+        action_diff_weight: omega of the ad-hoc cost ``sum_t (v_t - v_{t-1})' omega (...)`` on
+            sampled actions (the paper's method ii); ``0`` turns it off.
+        include_last_action: start that sum at t = 0 with the last applied action as v_{-1}.
+        seed: seed of the controller's own ``torch.Generator``.
+    """
+
+    num_samples: int = 1000
+    horizon: int = 15
+    temperature: float = 10.0
+    noise_sigma: float | tuple[float, ...] | tuple[tuple[float, ...], ...] = 1.0
+    action_low: float | tuple[float, ...] = -np.inf
+    action_high: float | tuple[float, ...] = np.inf
+    control_cost_weight: float | None = None
+    prior_mean: float | tuple[float, ...] = 0.0
+    initial_action: float | tuple[float, ...] | None = None
+    zero_mean_fraction: float = 0.0
+    update_law: UpdateLaw = "plain"
+    sgf_window: int = 5
+    sgf_order: int = 3
+    action_diff_weight: float | tuple[float, ...] | tuple[tuple[float, ...], ...] = 0.0
+    include_last_action: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        if self.update_law not in ("plain", "sgf_noise", "sgf_control"):
+            raise ValueError(
+                "update_law must be one of ['plain', 'sgf_noise', 'sgf_control'], "
+                f"got {self.update_law!r}"
+            )
+
+
+@dataclass(frozen=True)
+class SMPPIConfig:
+    """SMPPI (the paper's Algorithm 1): MPPI on the action's derivative, integrated to actions.
+
+    Attributes:
+        num_samples, horizon, temperature, seed: as in :class:`MPPIConfig`.
+        noise_sigma: Sigma of the derivative noise, in (action units / s)^2.
+        derivative_low, derivative_high: bounds on the sampled derivative (action units / s).
+        action_low, action_high: bounds on the integrated actions (``g_a``).
+        dt: s per plan step; a derivative v changes the action by ``v * dt``. The authors' code
+            has no dt (dt = 1 in per-step units): to reuse per-step values at a step of ``dt``,
+            divide the bounds and the noise standard deviation by ``dt`` (Sigma by ``dt**2``).
+        control_cost_weight: gamma in ``gamma * sum_t u_t' Sigma^-1 eps_t`` (prior mean 0, since a
+            zero derivative is the natural prior); ``None`` ties it to ``temperature``.
+        omega: weight of ``Omega(A) = sum_t (a_t - a_{t-1})' omega (a_t - a_{t-1})`` on each
+            sample's actions (cost per action unit^2): scalar, diagonal or matrix; ``0`` is
+            SMPPI without Omega.
+        include_last_action: start Omega at t = 0 with the last applied action as a_{-1}.
+        integration: how a sampled derivative becomes an action.
+            ``offset``: a_t^k = a_t + v_t^k dt, a per-timestep offset from the nominal actions,
+            as in the authors' code and pytorch_mppi; the update is A += U dt.
+            ``cumulative``: a_t^k = a_{t-1}^k + v_t^k dt from the last applied action, so the
+            nominal A is the running sum of U from that action and every applied change obeys
+            ``|a_t - a_{t-1}| <= derivative bound * dt``.
+        zero_mean_fraction: share of samples with derivative noise around zero.
+        initial_action: the action the nominal A starts from on reset (defaults to 0, clipped to
+            the bounds).
+    """
+
+    num_samples: int = 1000
+    horizon: int = 15
+    temperature: float = 10.0
+    noise_sigma: float | tuple[float, ...] | tuple[tuple[float, ...], ...] = 1.0
+    derivative_low: float | tuple[float, ...] = -np.inf
+    derivative_high: float | tuple[float, ...] = np.inf
+    action_low: float | tuple[float, ...] = -np.inf
+    action_high: float | tuple[float, ...] = np.inf
+    dt: float = 1.0
+    control_cost_weight: float | None = None
+    omega: float | tuple[float, ...] | tuple[tuple[float, ...], ...] = 1.0
+    include_last_action: bool = False
+    integration: Integration = "offset"
+    zero_mean_fraction: float = 0.0
+    initial_action: float | tuple[float, ...] | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
+        if self.integration not in ("offset", "cumulative"):
+            raise ValueError(
+                f"integration must be one of ['offset', 'cumulative'], got {self.integration!r}"
+            )
+        low = np.asarray(self.derivative_low, dtype=np.float64)
+        high = np.asarray(self.derivative_high, dtype=np.float64)
+        if np.any(np.broadcast_to(low, np.broadcast_shapes(low.shape, high.shape)) > high):
+            raise ValueError(
+                "derivative_low must not exceed derivative_high, "
+                f"got {low.tolist()} > {high.tolist()}"
+            )
+
+
+def _check_common(cfg: MPPIConfig | SMPPIConfig) -> None:
+    if not (isinstance(cfg.num_samples, int) and cfg.num_samples > 0):
+        raise ValueError(f"num_samples (K) must be a positive integer, got {cfg.num_samples!r}")
+    if not (isinstance(cfg.horizon, int) and cfg.horizon > 0):
+        raise ValueError(f"horizon (T) must be a positive integer, got {cfg.horizon!r}")
+    if not (np.isfinite(cfg.temperature) and cfg.temperature > 0):
+        raise ValueError(f"temperature (lambda) must be positive, got {cfg.temperature!r}")
+    gamma = cfg.control_cost_weight
+    if gamma is not None and not (np.isfinite(gamma) and gamma >= 0):
+        raise ValueError(f"control_cost_weight (gamma) must be >= 0 or None, got {gamma!r}")
+    if not 0.0 <= cfg.zero_mean_fraction < 1.0:
+        raise ValueError(f"zero_mean_fraction must be in [0, 1), got {cfg.zero_mean_fraction!r}")
+    sigma = np.asarray(cfg.noise_sigma, dtype=np.float64)
+    m = 1 if sigma.ndim == 0 else sigma.shape[0]
+    sigma = _as_matrix("noise_sigma", cfg.noise_sigma, m)
+    if not np.allclose(sigma, sigma.T) or np.linalg.eigvalsh(sigma).min() <= 0:
+        raise ValueError(f"noise_sigma must be symmetric positive definite, got {sigma.tolist()}")
+    low = np.asarray(cfg.action_low, dtype=np.float64)
+    high = np.asarray(cfg.action_high, dtype=np.float64)
+    if np.any(np.broadcast_to(low, np.broadcast_shapes(low.shape, high.shape)) > high):
+        raise ValueError(
+            f"action_low must not exceed action_high, got {low.tolist()} > {high.tolist()}"
+        )
+
+
+def config_from_dict(cls: type[C], values: Mapping[str, Any], *, source: str = "config") -> C:
+    """Build a config dataclass from a mapping, rejecting unknown keys by name.
+
+    Lists (as TOML gives them) become tuples so the frozen dataclass stays hashable.
+    """
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ValueError(
+            f"{source}: unknown key(s) {unknown} for {cls.__name__}; valid keys: {names}"
+        )
+    return cls(**{k: _tupleize(v) for k, v in values.items()})
+
+
+def _tupleize(value: Any) -> Any:
+    if isinstance(value, list):
+        return tuple(_tupleize(v) for v in value)
+    return value
+
+
+__all__ = ["Integration", "MPPIConfig", "SMPPIConfig", "UpdateLaw", "config_from_dict"]

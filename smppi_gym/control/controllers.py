@@ -1,0 +1,391 @@
+"""MPPI with the paper's update laws, and SMPPI; batched over K samples in pure torch.
+
+Callables (all batched over the K samples, any device and dtype the controller uses):
+
+- ``dynamics(states (K, n), actions (K, m)) -> next_states (K, n)``
+- ``running_cost(states (K, n), actions (K, m), t: int) -> (K,)``: scores the **post-step**
+  state ``x_{t+1} = F(x_t, a_t)`` together with the action ``a_t`` that produced it, with
+  ``t`` the horizon index 0..T-1 (as in the paper's Algorithm 1, where ``c(x)`` follows the step).
+  The current state cannot be changed by any action, so leaving it out changes no weight.
+- ``terminal_cost(states (K, n)) -> (K,)``: optional, on ``x_T``.
+
+One call of ``command(state)`` runs under ``torch.inference_mode``; it samples, rolls out,
+reweights, updates the plan, returns the first
+action and shifts the plan (warm start). It never returns a non-finite action: samples whose
+cost is NaN or infinite get zero weight, and if all of them are, the previous plan is kept and
+``diagnostics.all_nonfinite`` is set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from smppi_gym.control.config import MPPIConfig, SMPPIConfig, _as_matrix, _as_vector
+from smppi_gym.control.sgf import SavitzkyGolay
+
+Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+RunningCost = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
+TerminalCost = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """What one ``command`` call saw and did (tensors on the controller's device).
+
+    Attributes:
+        nominal: ``(T, m)`` the updated plan before the shift: actions for MPPI, derivatives
+            (U) for SMPPI.
+        nominal_actions: ``(T, m)`` SMPPI's updated action sequence A, else ``None``.
+        weighted_noise: ``(T, m)`` ``sum_k w_k eps_k`` (before any filter).
+        sample_costs: ``(K,)`` total cost per sample (state + control + smoothing terms).
+        weights: ``(K,)`` importance weights (zero for non-finite costs).
+        effective_sample_size: ``1 / sum_k w_k^2``, between 1 and K.
+        action: ``(m,)`` the returned action.
+        all_nonfinite: every sample cost was non-finite; the previous plan was kept.
+    """
+
+    nominal: torch.Tensor
+    nominal_actions: torch.Tensor | None
+    weighted_noise: torch.Tensor
+    sample_costs: torch.Tensor
+    weights: torch.Tensor
+    effective_sample_size: float
+    action: torch.Tensor
+    all_nonfinite: bool
+
+
+class _Sampler:
+    """State and machinery shared by MPPI and SMPPI: noise, rollouts, weights."""
+
+    def __init__(
+        self,
+        cfg: MPPIConfig | SMPPIConfig,
+        dynamics: Dynamics,
+        running_cost: RunningCost,
+        terminal_cost: TerminalCost | None,
+        action_dim: int | None,
+        device: torch.device | str,
+        dtype: torch.dtype,
+    ) -> None:
+        sigma_arr = np.asarray(cfg.noise_sigma, dtype=np.float64)
+        m = (
+            action_dim
+            if action_dim is not None
+            else (1 if sigma_arr.ndim == 0 else sigma_arr.shape[0])
+        )
+        self.cfg = cfg
+        self.m = m
+        self.K, self.T = cfg.num_samples, cfg.horizon
+        self.device, self.dtype = torch.device(device), dtype
+        self.dynamics, self.running_cost, self.terminal_cost = dynamics, running_cost, terminal_cost
+        sigma = _as_matrix("noise_sigma", cfg.noise_sigma, m)
+        self._tensor = lambda a: torch.as_tensor(np.asarray(a), device=self.device, dtype=dtype)
+        self.sigma = self._tensor(sigma)
+        self.sigma_inv = self._tensor(np.linalg.inv(sigma))
+        self.noise_chol_t = self._tensor(np.linalg.cholesky(sigma).T)
+        self.action_low = self._tensor(_as_vector("action_low", cfg.action_low, m))
+        self.action_high = self._tensor(_as_vector("action_high", cfg.action_high, m))
+        gamma = cfg.temperature if cfg.control_cost_weight is None else cfg.control_cost_weight
+        self.gamma = float(gamma)
+        # The zero-mean samples are the last ones, so the shapes stay static.
+        self.num_zero_mean = round(cfg.zero_mean_fraction * self.K)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.seed)
+        self.diagnostics: Diagnostics | None = None
+        self.last_action: torch.Tensor | None = None
+
+    def _validate_state(self, state: torch.Tensor | np.ndarray) -> torch.Tensor:
+        x = torch.as_tensor(state, device=self.device, dtype=self.dtype)
+        if x.dim() != 1:
+            raise ValueError(f"state must be a 1-D tensor (n,), got shape {tuple(x.shape)}")
+        if not torch.isfinite(x).all():
+            raise ValueError(f"state must be finite, got {x.tolist()}")
+        return x
+
+    def _sample_noise(self) -> torch.Tensor:
+        """``(K, T, m)`` Gaussian noise with covariance Sigma from the controller's generator."""
+        z = torch.randn(
+            (self.K, self.T, self.m), generator=self.generator, device=self.device, dtype=self.dtype
+        )
+        return z @ self.noise_chol_t
+
+    def _rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """State cost ``(K,)`` of the action sequences ``(K, T, m)`` from ``state`` ``(n,)``."""
+        x = state.expand(self.K, -1)
+        cost = torch.zeros(self.K, device=self.device, dtype=self.dtype)
+        for t in range(self.T):
+            a_t = actions[:, t]
+            x = self.dynamics(x, a_t)
+            cost = cost + self.running_cost(x, a_t, t)
+        if self.terminal_cost is not None:
+            cost = cost + self.terminal_cost(x)
+        return cost
+
+    def _control_cost(self, mean: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """``gamma * sum_t mean_t' Sigma^-1 eps_t`` per sample.
+
+        ``mean`` is ``(T, m)``, ``noise`` ``(K, T, m)``.
+        """
+        if self.gamma == 0.0:
+            return torch.zeros(self.K, device=self.device, dtype=self.dtype)
+        return self.gamma * torch.einsum("tm,ktm->k", mean @ self.sigma_inv, noise)
+
+    def _smoothness_cost(
+        self, actions: torch.Tensor, weight: torch.Tensor | None, include_last: bool
+    ) -> torch.Tensor:
+        """``sum_t (a_t - a_{t-1})' W (a_t - a_{t-1})`` per sample for ``actions`` ``(K, T, m)``."""
+        if weight is None:
+            return torch.zeros(self.K, device=self.device, dtype=self.dtype)
+        if include_last and self.last_action is not None:
+            prev = self.last_action.expand(self.K, 1, self.m)
+            actions = torch.cat((prev, actions), dim=1)
+        diff = actions[:, 1:] - actions[:, :-1]
+        return torch.einsum("ktm,mn,ktn->k", diff, weight, diff)
+
+    def _weights(self, costs: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        finite = torch.isfinite(costs)
+        if not bool(finite.any()):
+            return torch.zeros_like(costs), True
+        costs = torch.where(finite, costs, torch.full_like(costs, torch.inf))
+        beta = costs.min()
+        weights = torch.softmax(-(costs - beta) / self.cfg.temperature, dim=0)
+        return weights, False
+
+    def _weight_matrix(self, value: object, name: str) -> torch.Tensor | None:
+        matrix = _as_matrix(name, value, self.m)  # type: ignore[arg-type]
+        if not np.any(matrix):
+            return None
+        if np.linalg.eigvalsh((matrix + matrix.T) / 2).min() < 0:
+            raise ValueError(f"{name} must be positive semi-definite, got {matrix.tolist()}")
+        return self._tensor(matrix)
+
+    def _finish(
+        self,
+        nominal: torch.Tensor,
+        nominal_actions: torch.Tensor | None,
+        weighted: torch.Tensor,
+        costs: torch.Tensor,
+        weights: torch.Tensor,
+        action: torch.Tensor,
+        all_nonfinite: bool,
+        applied: bool,
+    ) -> torch.Tensor:
+        ess = 0.0 if all_nonfinite else float(1.0 / (weights**2).sum())
+        self.diagnostics = Diagnostics(
+            nominal=nominal.clone(),
+            nominal_actions=None if nominal_actions is None else nominal_actions.clone(),
+            weighted_noise=weighted,
+            sample_costs=costs,
+            weights=weights,
+            effective_sample_size=ess,
+            action=action.clone(),
+            all_nonfinite=all_nonfinite,
+        )
+        if applied:
+            self.last_action = action.clone()
+        return action
+
+    def set_last_action(self, action: torch.Tensor | np.ndarray) -> None:
+        """Record the action really applied (when the env clipped or overrode the command)."""
+        a = torch.as_tensor(action, device=self.device, dtype=self.dtype).reshape(self.m)
+        if not torch.isfinite(a).all():
+            raise ValueError(f"applied action must be finite, got {a.tolist()}")
+        self.last_action = a.clone()
+
+
+class MPPI(_Sampler):
+    """MPPI with update law ``plain``, ``sgf_noise`` or ``sgf_control`` and an optional ad-hoc
+    action-difference cost; see :class:`~smppi_gym.control.config.MPPIConfig`.
+
+    The plan U ``(T, m)`` is in action space. Each command: V = clamp(U + eps) (the last
+    ``zero_mean_fraction`` of the samples: clamp(mu + eps)), eps_bar = V - U,
+    C = S(V) + gamma sum_t (u_t - mu)' Sigma^-1 eps_bar_t [+ omega action-difference cost],
+    w = softmax(-(C - min C) / lambda), then the update law, apply u_0, shift.
+    """
+
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        running_cost: RunningCost,
+        config: MPPIConfig = MPPIConfig(),
+        *,
+        terminal_cost: TerminalCost | None = None,
+        action_dim: int | None = None,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__(config, dynamics, running_cost, terminal_cost, action_dim, device, dtype)
+        cfg = config
+        self.config = cfg
+        self.prior_mean = self._tensor(_as_vector("prior_mean", cfg.prior_mean, self.m))
+        init = cfg.prior_mean if cfg.initial_action is None else cfg.initial_action
+        self.initial_action = torch.clamp(
+            self._tensor(_as_vector("initial_action", init, self.m)),
+            self.action_low,
+            self.action_high,
+        )
+        self.action_diff_weight = self._weight_matrix(cfg.action_diff_weight, "action_diff_weight")
+        self.sgf: SavitzkyGolay | None = None
+        if cfg.update_law != "plain":
+            history = cfg.sgf_window if cfg.update_law == "sgf_control" else 0
+            self.sgf = SavitzkyGolay(
+                self.T,
+                window=cfg.sgf_window,
+                order=cfg.sgf_order,
+                history=history,
+                device=self.device,
+                dtype=dtype,
+            )
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Clear the plan and the applied-action history; reseed the generator if given."""
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        self.U = self.initial_action.expand(self.T, self.m).clone()
+        self.applied_history = self.initial_action.expand(self.config.sgf_window, self.m).clone()
+        self.last_action = None
+        self.diagnostics = None
+
+    @torch.inference_mode()
+    def command(self, state: torch.Tensor | np.ndarray, *, shift: bool = True) -> torch.Tensor:
+        """Plan from ``state`` ``(n,)`` and return the first action ``(m,)``.
+
+        ``shift=False`` keeps the plan in place, for extra optimisation iterations at one state.
+        """
+        x0 = self._validate_state(state)
+        noise = self._sample_noise()
+        mean = self.U.expand(self.K, -1, -1)
+        if self.num_zero_mean:
+            centre = self.prior_mean.expand(self.num_zero_mean, self.T, self.m)
+            mean = torch.cat((mean[: self.K - self.num_zero_mean], centre), dim=0)
+        samples = torch.clamp(mean + noise, self.action_low, self.action_high)
+        eps = samples - self.U
+        costs = (
+            self._rollout(x0, samples)
+            + self._control_cost(self.U - self.prior_mean, eps)
+            + self._smoothness_cost(
+                samples, self.action_diff_weight, self.config.include_last_action
+            )
+        )
+        weights, all_nonfinite = self._weights(costs)
+        weighted = torch.einsum("k,ktm->tm", weights, eps)
+        if not all_nonfinite:
+            law = self.config.update_law
+            if law == "plain":
+                new_u = self.U + weighted
+            elif law == "sgf_noise":
+                assert self.sgf is not None
+                new_u = self.U + self.sgf(weighted)
+            else:
+                assert self.sgf is not None
+                new_u = self.sgf(self.U + weighted, past=self.applied_history)
+            self.U = torch.clamp(new_u, self.action_low, self.action_high)
+        action = self.U[0].clone()
+        nominal = self.U.clone()
+        if shift:
+            self.applied_history = torch.cat((self.applied_history[1:], action[None]), dim=0)
+            self.U = torch.cat((self.U[1:], self.initial_action[None]), dim=0)
+        return self._finish(nominal, None, weighted, costs, weights, action, all_nonfinite, shift)
+
+
+class SMPPI(_Sampler):
+    """SMPPI: sampling on the action derivative U, integrated into actions A
+    (see :class:`~smppi_gym.control.config.SMPPIConfig` for both readings of the integration).
+
+    Each command: V = clamp(U + eps) to the derivative bounds (the zero-mean share: clamp(eps)),
+    eps_bar = V - U, sampled actions a^k = g_a(A + V dt) (``offset``) or
+    g_a(a_{-1} + cumsum(V) dt) (``cumulative``), C = S(a^k) + Omega(a^k) + gamma sum u' Sigma^-1
+    eps_bar, U += sum w eps_bar, A updated accordingly, apply a_0, shift both.
+    """
+
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        running_cost: RunningCost,
+        config: SMPPIConfig = SMPPIConfig(),
+        *,
+        terminal_cost: TerminalCost | None = None,
+        action_dim: int | None = None,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__(config, dynamics, running_cost, terminal_cost, action_dim, device, dtype)
+        cfg = config
+        self.config = cfg
+        self.dt = float(cfg.dt)
+        self.derivative_low = self._tensor(_as_vector("derivative_low", cfg.derivative_low, self.m))
+        self.derivative_high = self._tensor(
+            _as_vector("derivative_high", cfg.derivative_high, self.m)
+        )
+        init = 0.0 if cfg.initial_action is None else cfg.initial_action
+        self.initial_action = torch.clamp(
+            self._tensor(_as_vector("initial_action", init, self.m)),
+            self.action_low,
+            self.action_high,
+        )
+        self.omega = self._weight_matrix(cfg.omega, "omega")
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Zero the derivative plan, set A to the initial action; reseed if given."""
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        self.U = torch.zeros(self.T, self.m, device=self.device, dtype=self.dtype)
+        self.A = self.initial_action.expand(self.T, self.m).clone()
+        self.last_action = None
+        self.diagnostics = None
+
+    def _integrate(self, derivatives: torch.Tensor) -> torch.Tensor:
+        """Actions from derivative sequences ``(..., T, m)`` under the configured reading."""
+        if self.config.integration == "offset":
+            actions = self.A + derivatives * self.dt
+        else:
+            start = self.initial_action if self.last_action is None else self.last_action
+            actions = start + torch.cumsum(derivatives, dim=-2) * self.dt
+        return torch.clamp(actions, self.action_low, self.action_high)
+
+    @torch.inference_mode()
+    def command(self, state: torch.Tensor | np.ndarray, *, shift: bool = True) -> torch.Tensor:
+        """Plan from ``state`` ``(n,)`` and return the first action ``(m,)``; shifts U and A
+        unless ``shift=False`` (extra optimisation iterations at one state)."""
+        x0 = self._validate_state(state)
+        noise = self._sample_noise()
+        mean = self.U.expand(self.K, -1, -1)
+        if self.num_zero_mean:
+            mean = torch.cat(
+                (mean[: self.K - self.num_zero_mean], torch.zeros_like(mean[: self.num_zero_mean])),
+                dim=0,
+            )
+        derivs = torch.clamp(mean + noise, self.derivative_low, self.derivative_high)
+        eps = derivs - self.U
+        actions = self._integrate(derivs)
+        costs = (
+            self._rollout(x0, actions)
+            + self._control_cost(self.U, eps)
+            + self._smoothness_cost(actions, self.omega, self.config.include_last_action)
+        )
+        weights, all_nonfinite = self._weights(costs)
+        weighted = torch.einsum("k,ktm->tm", weights, eps)
+        if not all_nonfinite:
+            self.U = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
+            if self.config.integration == "offset":
+                self.A = torch.clamp(self.A + self.U * self.dt, self.action_low, self.action_high)
+            else:
+                self.A = self._integrate(self.U)
+        action = self.A[0].clone()
+        nominal_u, nominal_a = self.U.clone(), self.A.clone()
+        if shift:
+            self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])), dim=0)
+            # The new last plan step holds the last action: a zero derivative from there.
+            self.A = torch.cat((self.A[1:], self.A[-1:]), dim=0)
+        return self._finish(
+            nominal_u, nominal_a, weighted, costs, weights, action, all_nonfinite, shift
+        )
+
+
+Controller = MPPI | SMPPI

@@ -1,0 +1,216 @@
+"""TOML presets: env scenarios (``envs/*.toml``) and agents (``agents/*.toml``).
+
+An agent preset holds tables keyed by env id plus a ``default`` table; the table for an env is
+the ``default`` table updated by the env's own (sub-tables merged key by key). An env preset names
+an env id, its kwargs, the episodes (seeds and reset options) and the step budget.
+
+Run from a checkout, the CLI reads the repository's ``envs/`` and ``agents/`` folders; installed
+from a wheel, where they are absent, it falls back to :data:`BUILTIN_AGENT_PRESETS` and
+:data:`BUILTIN_ENV_PRESETS`, which hold the same values (a test keeps the two in step).
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+PENDULUM_ID = "smppi_gym/PendulumSwingUp-v0"
+
+# The authors' pendulum settings: K = 1000, T = 15, lambda = 10, gamma = 0.1, Sigma = 1, 1 % of
+# samples around zero. SMPPI's per-step values (Sigma = 1, derivative bound 8, no dt) are
+# rescaled to dt = 0.05 s: the bound becomes 8 / 0.05 = 160 N m/s and Sigma 1 / 0.05^2 = 400.
+_MPPI_PENDULUM: dict[str, Any] = {
+    "num_samples": 1000,
+    "horizon": 15,
+    "temperature": 10.0,
+    "noise_sigma": 1.0,
+    "action_low": -2.0,
+    "action_high": 2.0,
+    "control_cost_weight": 0.1,
+    "zero_mean_fraction": 0.01,
+}
+_SMPPI_PENDULUM: dict[str, Any] = {
+    "num_samples": 1000,
+    "horizon": 15,
+    "temperature": 10.0,
+    "noise_sigma": 400.0,
+    "derivative_low": -160.0,
+    "derivative_high": 160.0,
+    "action_low": -2.0,
+    "action_high": 2.0,
+    "dt": 0.05,
+    "control_cost_weight": 0.1,
+    "omega": 1.0,
+    "integration": "cumulative",
+    "zero_mean_fraction": 0.01,
+}
+
+
+def _agent(controller: str, label: str, config: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "default": {
+            "controller": controller,
+            "label": label,
+            "model": "online_mlp",
+            "config": config,
+        }
+    }
+
+
+BUILTIN_AGENT_PRESETS: dict[str, dict[str, Any]] = {
+    "mppi": _agent("mppi", "MPPI", dict(_MPPI_PENDULUM, update_law="plain")),
+    "mppi_action_cost": _agent(
+        "mppi", "MPPI + action cost", dict(_MPPI_PENDULUM, action_diff_weight=1.0)
+    ),
+    "mppi_sgf_noise": _agent(
+        "mppi", "MPPI + SGF(eps)", dict(_MPPI_PENDULUM, update_law="sgf_noise")
+    ),
+    "mppi_sgf_control": _agent(
+        "mppi", "MPPI + SGF(U)", dict(_MPPI_PENDULUM, update_law="sgf_control")
+    ),
+    "smppi": _agent("smppi", "SMPPI", dict(_SMPPI_PENDULUM)),
+    "smppi_no_omega": _agent("smppi", "SMPPI w/o Omega", dict(_SMPPI_PENDULUM, omega=0.0)),
+    "smppi_offset": _agent(
+        "smppi", "SMPPI (offset reading)", dict(_SMPPI_PENDULUM, integration="offset")
+    ),
+    "smppi_last_action": _agent(
+        "smppi", "SMPPI + a_{-1} in Omega", dict(_SMPPI_PENDULUM, include_last_action=True)
+    ),
+}
+
+BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
+    "pendulum_swingup": {
+        "env_id": PENDULUM_ID,
+        "kwargs": {},
+        "steps": 1000,
+        "seeds": [0, 1, 2],
+        "tuning_seeds": [100],
+        "reset_options": [{"theta_dot": float(v)} for v in range(-3, 4)],
+    }
+}
+
+AGENT_TABLE_KEYS = ("controller", "label", "model", "config", "training")
+ENV_PRESET_KEYS = ("env_id", "kwargs", "steps", "seeds", "tuning_seeds", "reset_options")
+
+
+def _check_keys(table: Mapping[str, Any], valid: tuple[str, ...], source: str) -> None:
+    unknown = sorted(set(table) - set(valid))
+    if unknown:
+        raise ValueError(f"{source}: unknown key(s) {unknown}; valid keys: {list(valid)}")
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file, naming the file in any parse error."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: invalid TOML: {err}") from err
+
+
+def _merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in update.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def resolve_agent_table(preset: Mapping[str, Any], env_id: str, source: str) -> dict[str, Any]:
+    """The agent's settings for ``env_id``: ``default`` updated by the env's table."""
+    if "default" not in preset:
+        raise ValueError(f"{source}: an agent preset needs a [default] table")
+    table = _merge(dict(preset["default"]), preset.get(env_id, {}))
+    _check_keys(table, AGENT_TABLE_KEYS, f"{source} [{env_id}]")
+    if "controller" not in table:
+        raise ValueError(
+            f"{source} [{env_id}]: missing key 'controller' (one of ['mppi', 'smppi'])"
+        )
+    return table
+
+
+@dataclass(frozen=True)
+class EnvPreset:
+    """An env scenario: which env, how it is built, and which episodes to run."""
+
+    name: str
+    env_id: str
+    kwargs: dict[str, Any]
+    steps: int
+    seeds: tuple[int, ...]
+    tuning_seeds: tuple[int, ...]
+    reset_options: tuple[dict[str, Any], ...]
+
+    @classmethod
+    def from_dict(cls, name: str, table: Mapping[str, Any], source: str) -> EnvPreset:
+        _check_keys(table, ENV_PRESET_KEYS, source)
+        if "env_id" not in table:
+            raise ValueError(f"{source}: missing key 'env_id'")
+        steps = int(table.get("steps", 1000))
+        if steps <= 0:
+            raise ValueError(f"{source}: steps must be a positive integer, got {steps}")
+        return cls(
+            name=name,
+            env_id=str(table["env_id"]),
+            kwargs=dict(table.get("kwargs", {})),
+            steps=steps,
+            seeds=tuple(int(s) for s in table.get("seeds", [0])),
+            tuning_seeds=tuple(int(s) for s in table.get("tuning_seeds", [])),
+            reset_options=tuple(dict(o) for o in table.get("reset_options", [{}])),
+        )
+
+
+def find_preset_dir(kind: str) -> Path | None:
+    """The repository's ``envs/`` or ``agents/`` folder, if running from a checkout."""
+    folder = REPO_ROOT / kind
+    return folder if folder.is_dir() and (REPO_ROOT / "pyproject.toml").is_file() else None
+
+
+def load_agent_preset(name_or_path: str, env_id: str) -> tuple[str, dict[str, Any]]:
+    """An agent's name and resolved table, from a path, the checkout's ``agents/``, or built-ins."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.is_file():
+        return path.stem, resolve_agent_table(load_toml(path), env_id, str(path))
+    folder = find_preset_dir("agents")
+    if folder is not None and (folder / f"{name_or_path}.toml").is_file():
+        file = folder / f"{name_or_path}.toml"
+        return name_or_path, resolve_agent_table(load_toml(file), env_id, str(file))
+    if name_or_path in BUILTIN_AGENT_PRESETS:
+        return name_or_path, resolve_agent_table(
+            BUILTIN_AGENT_PRESETS[name_or_path], env_id, f"built-in agent {name_or_path!r}"
+        )
+    raise ValueError(
+        f"unknown agent preset {name_or_path!r}; "
+        f"valid: {sorted(BUILTIN_AGENT_PRESETS)} or a .toml path"
+    )
+
+
+def load_env_preset(name_or_path: str) -> EnvPreset:
+    """An env scenario from a path, the checkout's ``envs/``, or built-ins."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.is_file():
+        return EnvPreset.from_dict(path.stem, load_toml(path), str(path))
+    folder = find_preset_dir("envs")
+    if folder is not None and (folder / f"{name_or_path}.toml").is_file():
+        file = folder / f"{name_or_path}.toml"
+        return EnvPreset.from_dict(name_or_path, load_toml(file), str(file))
+    if name_or_path in BUILTIN_ENV_PRESETS:
+        return EnvPreset.from_dict(
+            name_or_path, BUILTIN_ENV_PRESETS[name_or_path], f"built-in env {name_or_path!r}"
+        )
+    raise ValueError(
+        f"unknown env preset {name_or_path!r}; valid: {sorted(BUILTIN_ENV_PRESETS)} or a .toml path"
+    )

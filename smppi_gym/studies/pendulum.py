@@ -1,0 +1,344 @@
+"""The paper's pendulum study (section IV): every method x initial velocity x seed, online model.
+
+Each episode runs the full step budget (no stop at success) so cost curves compare. Success is the
+authors' criterion: the state cost stays below 0.1 for 300 consecutive steps; ``steps_to_success``
+is the step at which that window starts. Smoothness metrics are those of :mod:`smppi_gym.metrics`
+on the applied torque, normalised by the torque range (4 N m).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from smppi_gym.agents.factory import make_mpc_agent
+from smppi_gym.evaluation import run_episode
+from smppi_gym.metrics import mean_abs_diff, smoothness_sm, total_variation
+from smppi_gym.presets import EnvPreset, load_agent_preset
+
+REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
+EXTRA_METHODS = ("smppi_no_omega", "smppi_offset", "smppi_last_action")
+SUCCESS_COST = 0.1
+SUCCESS_WINDOW = 300
+ITERATION_STEPS = 20
+
+# The fair tuning grid, the same for every method: a noise standard-deviation multiplier
+# (Sigma scales by its square) and the control-cost weight gamma (0.1, the authors'; 10 = lambda,
+# the paper's form). Six settings.
+TUNING_GRID: tuple[dict[str, float], ...] = tuple(
+    {"noise_scale": s, "control_cost_weight": g}
+    for s, g in itertools.product((0.5, 1.0, 2.0), (0.1, 10.0))
+)
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    method: str
+    model: str
+    seed: int
+    options: dict[str, Any]
+    steps: int
+    env_id: str
+    env_kwargs: dict[str, Any]
+    overrides: dict[str, float]
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    method: str
+    label: str
+    model: str
+    seed: int
+    theta_dot0: float
+    success: bool
+    steps_to_success: int
+    total_cost: float
+    mean_abs_diff: float
+    total_variation: float
+    smoothness_sm: float
+    act_ms_median: float
+    overrides: str
+
+
+def success_step(
+    costs: np.ndarray, threshold: float = SUCCESS_COST, window: int = SUCCESS_WINDOW
+) -> int:
+    """First step of the first run of ``window`` consecutive costs below ``threshold``, or -1."""
+    below = np.asarray(costs) < threshold
+    if len(below) < window:
+        return -1
+    runs = np.convolve(below.astype(np.int64), np.ones(window, dtype=np.int64), mode="valid")
+    hits = np.flatnonzero(runs == window)
+    return int(hits[0]) if len(hits) else -1
+
+
+def apply_grid_point(table: dict[str, Any], point: dict[str, float]) -> dict[str, Any]:
+    """Controller overrides for one tuning-grid point."""
+    config = table.get("config", {})
+    sigma = np.asarray(config.get("noise_sigma", 1.0), dtype=np.float64) * point["noise_scale"] ** 2
+    return {
+        "noise_sigma": sigma.tolist() if sigma.ndim else float(sigma),
+        "control_cost_weight": point["control_cost_weight"],
+    }
+
+
+def run_spec(spec: EpisodeSpec) -> tuple[EpisodeResult, np.ndarray, np.ndarray]:
+    """Run one episode; returns the summary, the per-step costs and the applied actions."""
+    torch.set_num_threads(1)
+    _, table = load_agent_preset(spec.method, spec.env_id)
+    table = dict(table, model=spec.model)
+    agent = make_mpc_agent(spec.env_id, table, name=spec.method, overrides=spec.overrides or None)
+    env = gym.make(spec.env_id, **spec.env_kwargs)
+    try:
+        rec = run_episode(
+            env,
+            agent,
+            seed=spec.seed,
+            options=spec.options,
+            max_steps=spec.steps,
+            stop_on_done=False,
+        )
+    finally:
+        env.close()
+    torque_range = float(agent.task.action_high[0] - agent.task.action_low[0])  # type: ignore[attr-defined]
+    step = success_step(rec.costs)
+    result = EpisodeResult(
+        method=spec.method,
+        label=str(table.get("label", spec.method)),
+        model=spec.model,
+        seed=spec.seed,
+        theta_dot0=float(spec.options.get("theta_dot", np.nan)),
+        success=step >= 0,
+        steps_to_success=step,
+        total_cost=float(rec.costs.sum()),
+        mean_abs_diff=float(mean_abs_diff(rec.actions, torque_range)[0]),
+        total_variation=float(total_variation(rec.actions, torque_range)[0]),
+        smoothness_sm=float(smoothness_sm(rec.actions, 1.0 / 0.05, torque_range)[0]),
+        act_ms_median=float(np.median(rec.act_seconds) * 1e3),
+        overrides=json.dumps(spec.overrides, sort_keys=True),
+    )
+    return result, rec.costs, rec.actions[:, 0]
+
+
+def run_specs(
+    specs: Sequence[EpisodeSpec], workers: int, progress: bool = True
+) -> list[tuple[EpisodeResult, np.ndarray, np.ndarray]]:
+    """Run episodes over ``workers`` processes (one torch thread each), in spec order."""
+    results: list[tuple[EpisodeResult, np.ndarray, np.ndarray]] = []
+    start = time.perf_counter()
+    if workers <= 1:
+        iterator: Iterable[tuple[EpisodeResult, np.ndarray, np.ndarray]] = map(run_spec, specs)
+        pool = None
+    else:
+        pool = mp.get_context("spawn").Pool(workers)
+        iterator = pool.imap(run_spec, specs)
+    try:
+        for i, item in enumerate(iterator, 1):
+            results.append(item)
+            if progress:
+                r = item[0]
+                print(
+                    f"[{i}/{len(specs)} {time.perf_counter() - start:6.0f}s] "
+                    f"{r.method:18s} {r.model:10s} "
+                    f"seed={r.seed} theta_dot0={r.theta_dot0:+.0f} success={r.success} "
+                    f"step={r.steps_to_success} cost={r.total_cost:.0f}",
+                    flush=True,
+                )
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    return results
+
+
+def make_specs(
+    preset: EnvPreset,
+    methods: Sequence[str],
+    models: Sequence[str],
+    seeds: Sequence[int],
+    steps: int | None = None,
+    overrides: dict[str, dict[str, float]] | None = None,
+) -> list[EpisodeSpec]:
+    return [
+        EpisodeSpec(
+            method=m,
+            model=model,
+            seed=s,
+            options=dict(opt),
+            steps=steps or preset.steps,
+            env_id=preset.env_id,
+            env_kwargs=dict(preset.kwargs),
+            overrides=(overrides or {}).get(m, {}),
+        )
+        for model in models
+        for m in methods
+        for s in seeds
+        for opt in preset.reset_options
+    ]
+
+
+def tune(
+    preset: EnvPreset, methods: Sequence[str], out_dir: Path, workers: int, steps: int | None = None
+) -> dict[str, dict[str, Any]]:
+    """Pick each method's best grid point on the preset's tuning seeds (most successes, then the
+    lowest total cost). Writes ``tuning.csv`` and ``tuning.json``; returns the chosen overrides."""
+    if not preset.tuning_seeds:
+        raise ValueError(f"env preset {preset.name!r} has no tuning_seeds")
+    specs = []
+    for m in methods:
+        _, table = load_agent_preset(m, preset.env_id)
+        for point in TUNING_GRID:
+            base = make_specs(preset, [m], ["online_mlp"], preset.tuning_seeds, steps)
+            specs += [
+                EpisodeSpec(**{**asdict(sp), "overrides": apply_grid_point(table, point)})
+                for sp in base
+            ]
+    results = run_specs(specs, workers)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(out_dir / "tuning.csv", [r for r, _, _ in results])
+    chosen: dict[str, dict[str, Any]] = {}
+    for m in methods:
+        scores: dict[str, list[float]] = {}
+        for r, _, _ in results:
+            if r.method == m:
+                s = scores.setdefault(r.overrides, [0, 0.0])
+                s[0] += int(r.success)
+                s[1] += r.total_cost
+        best = min(scores, key=lambda k: (-scores[k][0], scores[k][1]))
+        chosen[m] = {
+            "overrides": json.loads(best),
+            "successes": scores[best][0],
+            "total_cost": scores[best][1],
+        }
+    (out_dir / "tuning.json").write_text(
+        json.dumps({"grid": TUNING_GRID, "chosen": chosen}, indent=2)
+    )
+    return {m: c["overrides"] for m, c in chosen.items()}
+
+
+def write_csv(path: Path, results: Sequence[EpisodeResult]) -> None:
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(asdict(results[0]).keys()))
+        writer.writeheader()
+        for r in results:
+            writer.writerow(asdict(r))
+    os.replace(tmp, path)
+
+
+def markdown_table(results: Sequence[EpisodeResult], model: str) -> str:
+    """Methods x initial velocity: successes / seeds and mean steps to success; plus the totals."""
+    rows = [r for r in results if r.model == model]
+    methods = list(dict.fromkeys(r.method for r in rows))
+    velocities = sorted({r.theta_dot0 for r in rows})
+    header = "| method | " + " | ".join(f"{v:+.0f}" for v in velocities)
+    header += " | successes | steps to success | total cost | mean abs da | Sm |"
+    lines = [header, "|" + "---|" * (len(velocities) + 6)]
+    for m in methods:
+        mr = [r for r in rows if r.method == m]
+        cells = []
+        for v in velocities:
+            vr = [r for r in mr if r.theta_dot0 == v]
+            ok = [r.steps_to_success for r in vr if r.success]
+            cell = f"{len(ok)}/{len(vr)}"
+            cells.append(cell + (f" ({np.mean(ok):.0f})" if ok else ""))
+        steps_ok = [r.steps_to_success for r in mr if r.success]
+        costs = [r.total_cost for r in mr]
+        da = [r.mean_abs_diff for r in mr]
+        sm = [r.smoothness_sm for r in mr]
+        lines.append(
+            f"| {mr[0].label} | "
+            + " | ".join(cells)
+            + f" | {sum(r.success for r in mr)}/{len(mr)}"
+            + (f" | {np.mean(steps_ok):.0f} ± {np.std(steps_ok):.0f}" if steps_ok else " | -")
+            + f" | {np.mean(costs):.0f} ± {np.std(costs):.0f}"
+            + f" | {np.mean(da):.4f} ± {np.std(da):.4f} | {np.mean(sm):.5f} ± {np.std(sm):.5f} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_costs(
+    results: Sequence[tuple[EpisodeResult, np.ndarray, np.ndarray]], model: str, path: Path
+) -> None:
+    """The paper's figure: mean state cost per 20-step iteration, log y clamped at 0.01; one panel
+    per initial velocity plus the average over all, one line per method (mean over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(r, c) for r, c, _ in results if r.model == model]
+    methods = list(dict.fromkeys(r.method for r, _ in rows))
+    labels = {r.method: r.label for r, _ in rows}
+    velocities = sorted({r.theta_dot0 for r, _ in rows})
+    fig, axes = plt.subplots(2, 4, figsize=(16, 7), sharey=True)
+    panels = [*velocities, None]
+    for ax, v in zip(axes.flat, panels, strict=False):
+        for m in methods:
+            curves = [
+                _per_iteration(c)
+                for r, c in rows
+                if r.method == m and (v is None or r.theta_dot0 == v)
+            ]
+            length = min(len(c) for c in curves)
+            mean = np.mean([c[:length] for c in curves], axis=0)
+            ax.plot(np.arange(length), np.maximum(mean, 0.01), label=labels[m], lw=1.4)
+        ax.set_yscale("log")
+        ax.set_ylim(0.008, 30)
+        ax.set_title("all initial velocities" if v is None else f"theta_dot0 = {v:+.0f} rad/s")
+        ax.set_xlabel(f"iteration ({ITERATION_STEPS} steps)")
+        ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("mean state cost")
+    axes.flat[-1].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"Pendulum swing-up, {model} model: state cost per iteration (clamped at 0.01)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _per_iteration(costs: np.ndarray) -> np.ndarray:
+    n = len(costs) // ITERATION_STEPS
+    return costs[: n * ITERATION_STEPS].reshape(n, ITERATION_STEPS).mean(axis=1)
+
+
+def run_study(
+    preset: EnvPreset,
+    out_dir: Path,
+    *,
+    methods: Sequence[str] = REQUIRED_METHODS + EXTRA_METHODS,
+    models: Sequence[str] = ("online_mlp",),
+    seeds: Sequence[int] | None = None,
+    steps: int | None = None,
+    workers: int = 2,
+    overrides: dict[str, dict[str, float]] | None = None,
+) -> list[EpisodeResult]:
+    """Run the study and write ``episodes.csv``, ``costs.npz``, ``table.md`` and the figure(s)."""
+    specs = make_specs(preset, methods, models, seeds or preset.seeds, steps, overrides)
+    out = run_specs(specs, workers)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = [r for r, _, _ in out]
+    write_csv(out_dir / "episodes.csv", results)
+    arrays: dict[str, np.ndarray] = {}
+    for r, costs, actions in out:
+        key = f"{r.model}/{r.method}/seed{r.seed}/v{r.theta_dot0:+.0f}"
+        arrays[f"{key}/costs"], arrays[f"{key}/actions"] = costs, actions
+    np.savez_compressed(out_dir / "costs.npz", **arrays)  # type: ignore[arg-type]
+    md = []
+    for model in models:
+        md.append(f"### {model} model\n\n" + markdown_table(results, model) + "\n")
+        plot_costs(out, model, out_dir / f"pendulum_costs_{model}.png")
+    (out_dir / "table.md").write_text("\n".join(md))
+    return results

@@ -1,0 +1,363 @@
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+from scipy.signal import savgol_filter
+
+from smppi_gym.control import MPPI, SMPPI, MPPIConfig, SavitzkyGolay, SMPPIConfig, savgol_matrix
+from smppi_gym.envs.pendulum_task import PendulumTask
+
+TASK = PendulumTask()
+
+
+def pendulum_mppi(**kw):
+    cfg = dict(
+        num_samples=300,
+        horizon=15,
+        temperature=10.0,
+        noise_sigma=1.0,
+        action_low=-2.0,
+        action_high=2.0,
+        control_cost_weight=0.1,
+        seed=3,
+    )
+    cfg.update(kw)
+    return MPPI(TASK.dynamics, TASK.running_cost, MPPIConfig(**cfg), action_dim=1)
+
+
+def pendulum_smppi(**kw):
+    cfg = dict(
+        num_samples=300,
+        horizon=15,
+        temperature=10.0,
+        noise_sigma=400.0,
+        derivative_low=-160.0,
+        derivative_high=160.0,
+        action_low=-2.0,
+        action_high=2.0,
+        dt=0.05,
+        control_cost_weight=0.1,
+        omega=1.0,
+        seed=3,
+    )
+    cfg.update(kw)
+    return SMPPI(TASK.dynamics, TASK.running_cost, SMPPIConfig(**cfg), action_dim=1)
+
+
+def closed_loop(controller, steps=60, x0=(np.pi, 0.0)):
+    x = torch.tensor(x0, dtype=torch.float32)
+    actions = []
+    for _ in range(steps):
+        a = controller.command(x)
+        actions.append(a.clone())
+        x = TASK.dynamics(x[None], a[None])[0]
+    return torch.stack(actions), x
+
+
+# --- linear-quadratic: MPPI approaches the LQR action -----------------------------------------
+
+A = np.array([[1.0, 0.1], [0.0, 1.0]])
+B = np.array([[0.005], [0.1]])
+Q = np.eye(2)
+R = np.array([[0.1]])
+
+
+def lqr_open_loop(x0, horizon):
+    """The optimal open-loop sequence from x0: the backward Riccati gains, rolled forward."""
+    p_inf = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    value, gains = p_inf, []
+    for _ in range(horizon):
+        s = Q + value
+        gain = np.linalg.solve(R + B.T @ s @ B, B.T @ s @ A)
+        value = A.T @ s @ A - A.T @ s @ B @ gain
+        gains.append(gain)
+    x, us = np.asarray(x0, dtype=np.float64), []
+    for gain in reversed(gains):
+        u = -gain @ x
+        us.append(u)
+        x = A @ x + B @ u
+    return np.array(us)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_mppi_converges_to_the_lqr_solution_of_a_linear_quadratic_problem(dtype):
+    """Without clamping and with gamma = 0, MPPI's fixed point is the minimiser of the quadratic
+    cost: the LQR sequence. Iterating at one state (no shift) must reach it."""
+    a_t, b_t = torch.tensor(A, dtype=dtype), torch.tensor(B, dtype=dtype)
+    q_t, r_t = torch.tensor(Q, dtype=dtype), torch.tensor(R, dtype=dtype)
+    p_t = torch.tensor(scipy.linalg.solve_discrete_are(A, B, Q, R), dtype=dtype)
+
+    def dynamics(x, u):
+        return x @ a_t.T + u @ b_t.T
+
+    def cost(x, u, t):
+        return torch.einsum("ki,ij,kj->k", x, q_t, x) + torch.einsum("ki,ij,kj->k", u, r_t, u)
+
+    def terminal(x):
+        return torch.einsum("ki,ij,kj->k", x, p_t, x)
+
+    horizon, x0 = 20, np.array([1.0, -0.5])
+    ctrl = MPPI(
+        dynamics,
+        cost,
+        MPPIConfig(
+            num_samples=2000,
+            horizon=horizon,
+            temperature=0.5,
+            noise_sigma=1.0,
+            control_cost_weight=0.0,
+            seed=0,
+        ),
+        terminal_cost=terminal,
+        action_dim=1,
+        dtype=dtype,
+    )
+    for _ in range(60):
+        ctrl.command(torch.tensor(x0, dtype=dtype), shift=False)
+    plan = ctrl.U.numpy().astype(np.float64)
+    expected = lqr_open_loop(x0, horizon)
+    # The first actions carry most of the cost and converge tightly; late ones sit in flat
+    # directions of the cost, so the whole plan is checked through its cost.
+    assert abs(plan[0, 0] - expected[0, 0]) < 0.05 * abs(expected[0, 0]), (plan[0], expected[0])
+    assert np.abs(plan[:3] - expected[:3]).max() < 0.1 * abs(expected[0, 0])
+
+    def total(us):
+        x, j = x0.copy(), 0.0
+        for u in us:
+            x = A @ x + B @ u
+            j += x @ Q @ x + u @ R @ u
+        return j + x @ scipy.linalg.solve_discrete_are(A, B, Q, R) @ x
+
+    assert total(expected) <= total(plan) < 1.01 * total(expected)
+
+
+# --- determinism, bounds, diagnostics -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])
+def test_same_seed_gives_bit_identical_commands(factory):
+    a1, _ = closed_loop(factory(), steps=20)
+    a2, _ = closed_loop(factory(), steps=20)
+    assert torch.equal(a1, a2)
+    c = factory()
+    a3, _ = closed_loop(c, steps=20)
+    c.reset(seed=3)
+    a4, _ = closed_loop(c, steps=20)
+    assert torch.equal(a3, a4)
+    a5, _ = closed_loop(factory(seed=4), steps=20)
+    assert not torch.equal(a1, a5)
+
+
+def test_mppi_swings_up_the_analytic_pendulum():
+    _, x = closed_loop(pendulum_mppi(num_samples=500, zero_mean_fraction=0.01), steps=300)
+    assert TASK.state_cost(x.numpy()) < 0.1
+
+
+def test_cumulative_smppi_respects_the_derivative_bound():
+    bound, dt = 20.0, 0.05
+    ctrl = pendulum_smppi(integration="cumulative", derivative_low=-bound, derivative_high=bound)
+    actions, _ = closed_loop(ctrl, steps=80)
+    steps = (actions[1:] - actions[:-1]).abs()
+    first = actions[0].abs()  # the initial action is 0
+    assert float(steps.max()) <= bound * dt + 1e-5
+    assert float(first.max()) <= bound * dt + 1e-5
+    assert float(steps.max()) > 0.5 * bound * dt  # the bound is reached, so the test bites
+
+
+@pytest.mark.parametrize("integration", ["offset", "cumulative"])
+def test_smppi_clamps_and_diagnostic_shapes(integration):
+    ctrl = pendulum_smppi(
+        integration=integration,
+        derivative_low=-30.0,
+        derivative_high=30.0,
+        action_low=-1.5,
+        action_high=1.0,
+    )
+    for _ in range(30):
+        a = ctrl.command(torch.tensor([np.pi, 0.5]))
+        d = ctrl.diagnostics
+        assert -1.5 - 1e-6 <= float(a) <= 1.0 + 1e-6
+        assert d.nominal.shape == (15, 1) and d.nominal_actions.shape == (15, 1)
+        assert d.weighted_noise.shape == (15, 1)
+        assert d.sample_costs.shape == (300,) and d.weights.shape == (300,)
+        assert 1.0 <= d.effective_sample_size <= 300.0 + 1e-3
+        assert float(d.nominal.abs().max()) <= 30.0 + 1e-5
+        assert float(d.nominal_actions.max()) <= 1.0 + 1e-6
+        assert float(d.nominal_actions.min()) >= -1.5 - 1e-6
+        assert torch.isclose(d.weights.sum(), torch.tensor(1.0))
+
+
+def test_both_readings_differ_and_offset_moves_by_u_dt():
+    off = pendulum_smppi(integration="offset")
+    cum = pendulum_smppi(integration="cumulative")
+    state = torch.tensor([np.pi, 0.0])
+    a_off, a_cum = off.command(state), cum.command(state)
+    assert not torch.equal(a_off, a_cum)
+    # Offset reading: after one update from A = 0, A = clamp(U dt).
+    d = off.diagnostics
+    torch.testing.assert_close(d.nominal_actions, (d.nominal * 0.05).clamp(-2, 2))
+    # Cumulative reading: A = clamp(a_{-1} + cumsum(U) dt) with a_{-1} = 0.
+    d = cum.diagnostics
+    torch.testing.assert_close(d.nominal_actions, (torch.cumsum(d.nominal, 0) * 0.05).clamp(-2, 2))
+
+
+def test_raising_omega_does_not_raise_mean_action_change():
+    changes = []
+    for omega in (0.0, 1.0, 30.0):
+        actions, _ = closed_loop(pendulum_smppi(omega=omega, integration="cumulative"), steps=100)
+        changes.append(float((actions[1:] - actions[:-1]).abs().mean()))
+    assert changes[0] >= changes[1] >= changes[2], changes
+    assert changes[2] < 0.8 * changes[0], changes
+
+
+def test_action_difference_cost_smooths_mppi():
+    # Near upright, where the plain plan chatters; (a large weight chatters again: the paper's
+    # point that this cost fights the sampling, seen in the study rather than asserted here).
+    x0 = (0.5, 0.0)
+    plain, _ = closed_loop(pendulum_mppi(), steps=100, x0=x0)
+    costly, _ = closed_loop(
+        pendulum_mppi(action_diff_weight=1.0, include_last_action=True), steps=100, x0=x0
+    )
+    assert (costly[1:] - costly[:-1]).abs().mean() < (plain[1:] - plain[:-1]).abs().mean()
+
+
+def test_zero_mean_samples_are_centred_on_the_prior():
+    ctrl = pendulum_mppi(
+        num_samples=100,
+        zero_mean_fraction=0.1,
+        noise_sigma=1e-6,
+        prior_mean=0.7,
+        control_cost_weight=0.0,
+    )
+    ctrl.U = torch.full((15, 1), -1.0)
+    ctrl.command(torch.tensor([np.pi, 0.0]))
+    # eps = V - U, and V ~ prior_mean for the last 10 samples.
+    costs = ctrl.diagnostics.sample_costs
+    assert torch.allclose(costs[-10:], costs[-1].expand(10), rtol=1e-3)
+    assert not torch.allclose(costs[0], costs[-1], rtol=1e-3)
+
+
+# --- Savitzky-Golay ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("length", [5, 6, 15, 40])
+def test_savgol_matrix_matches_scipy(length):
+    x = np.random.default_rng(length).normal(size=(length, 2))
+    np.testing.assert_allclose(
+        savgol_matrix(length) @ x, savgol_filter(x, 5, 3, axis=0), atol=1e-12
+    )
+    if length >= 7:
+        np.testing.assert_allclose(
+            savgol_matrix(length, 7, 2) @ x[:, 0], savgol_filter(x[:, 0], 7, 2), atol=1e-12
+        )
+
+
+def test_savgol_with_history_matches_scipy_on_the_concatenation():
+    rng = np.random.default_rng(1)
+    past, seq = rng.normal(size=(5, 1)), rng.normal(size=(15, 1))
+    sgf = SavitzkyGolay(15, history=5, dtype=torch.float64)
+    out = sgf(torch.tensor(seq), past=torch.tensor(past)).numpy()
+    np.testing.assert_allclose(
+        out, savgol_filter(np.vstack([past, seq]), 5, 3, axis=0)[5:], atol=1e-12
+    )
+
+
+def test_sgf_control_update_filters_with_applied_history():
+    ctrl = pendulum_mppi(update_law="sgf_control")
+    for _ in range(7):
+        history_before = ctrl.applied_history.clone()
+        u_before = ctrl.U.clone()
+        ctrl.command(torch.tensor([np.pi, 0.3]))
+        d = ctrl.diagnostics
+        raw = (u_before + d.weighted_noise).numpy()
+        expected = savgol_filter(np.vstack([history_before.numpy(), raw]), 5, 3, axis=0)[5:]
+        np.testing.assert_allclose(d.nominal.numpy(), np.clip(expected, -2, 2), atol=1e-5)
+
+
+def test_sgf_noise_update_filters_the_weighted_noise():
+    ctrl = pendulum_mppi(update_law="sgf_noise")
+    ctrl.command(torch.tensor([np.pi, 0.3]))
+    u_before = ctrl.U.clone()
+    ctrl.command(torch.tensor([np.pi, 0.3]))
+    d = ctrl.diagnostics
+    expected = u_before.numpy() + savgol_filter(d.weighted_noise.numpy(), 5, 3, axis=0)
+    np.testing.assert_allclose(d.nominal.numpy(), np.clip(expected, -2, 2), atol=1e-5)
+
+
+# --- robustness -------------------------------------------------------------------------------
+
+
+def test_all_nonfinite_costs_keep_the_plan_and_never_return_nan():
+    def bad_dynamics(x, u):
+        return x * float("nan")
+
+    ctrl = MPPI(
+        bad_dynamics,
+        TASK.running_cost,
+        MPPIConfig(
+            num_samples=50,
+            horizon=5,
+            noise_sigma=1.0,
+            action_low=-2,
+            action_high=2,
+            initial_action=0.5,
+        ),
+        action_dim=1,
+    )
+    plan = ctrl.U.clone()
+    a = ctrl.command(torch.tensor([0.0, 0.0]))
+    assert torch.isfinite(a).all() and float(a) == 0.5
+    assert ctrl.diagnostics.all_nonfinite
+    torch.testing.assert_close(ctrl.diagnostics.nominal, plan)
+
+
+def test_some_nonfinite_costs_get_zero_weight():
+    def cost(x, u, t):
+        c = TASK.running_cost(x, u, t)
+        return torch.where(u[:, 0] > 1.0, torch.full_like(c, float("inf")), c)
+
+    ctrl = MPPI(
+        TASK.dynamics,
+        cost,
+        MPPIConfig(num_samples=200, horizon=5, noise_sigma=1.0, action_low=-2, action_high=2),
+        action_dim=1,
+    )
+    a = ctrl.command(torch.tensor([np.pi, 0.0]))
+    assert torch.isfinite(a).all() and not ctrl.diagnostics.all_nonfinite
+    assert (ctrl.diagnostics.weights[~torch.isfinite(ctrl.diagnostics.sample_costs)] == 0).all()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"temperature": 0.0}, "temperature"),
+        ({"temperature": -1.0}, "temperature"),
+        ({"num_samples": 0}, "num_samples"),
+        ({"horizon": -3}, "horizon"),
+        ({"noise_sigma": [[1.0, 2.0], [2.0, 1.0]]}, "noise_sigma"),
+        ({"noise_sigma": -1.0}, "noise_sigma"),
+        ({"action_low": 2.0, "action_high": -2.0}, "action_low"),
+        ({"update_law": "median"}, "update_law"),
+        ({"control_cost_weight": -0.1}, "control_cost_weight"),
+    ],
+)
+def test_constructor_rejects_bad_parameters_by_name(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        MPPIConfig(**kwargs)
+
+
+def test_smppi_rejects_bad_derivative_bounds_and_dt():
+    with pytest.raises(ValueError, match="derivative_low"):
+        SMPPIConfig(derivative_low=1.0, derivative_high=-1.0)
+    with pytest.raises(ValueError, match="dt"):
+        SMPPIConfig(dt=0.0)
+    with pytest.raises(ValueError, match="integration"):
+        SMPPIConfig(integration="euler")
+
+
+def test_state_validation():
+    ctrl = pendulum_mppi()
+    with pytest.raises(ValueError, match="finite"):
+        ctrl.command(torch.tensor([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="1-D"):
+        ctrl.command(torch.zeros(2, 2))

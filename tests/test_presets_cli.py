@@ -1,0 +1,101 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from smppi_gym.cli import main
+from smppi_gym.control import MPPIConfig, config_from_dict
+from smppi_gym.presets import (
+    BUILTIN_AGENT_PRESETS,
+    BUILTIN_ENV_PRESETS,
+    load_agent_preset,
+    load_env_preset,
+    load_toml,
+    resolve_agent_table,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
+def test_agent_toml_files_match_the_builtin_fallback(name):
+    env_id = "smppi_gym/PendulumSwingUp-v0"
+    from_file = resolve_agent_table(load_toml(ROOT / "agents" / f"{name}.toml"), env_id, name)
+    builtin = resolve_agent_table(BUILTIN_AGENT_PRESETS[name], env_id, name)
+    assert from_file == builtin
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_ENV_PRESETS))
+def test_env_toml_files_match_the_builtin_fallback(name):
+    assert load_env_preset(str(ROOT / "envs" / f"{name}.toml")).__dict__ | {"name": name} == (
+        load_env_preset(name).__dict__
+    )
+
+
+def test_env_specific_table_overrides_default(tmp_path):
+    path = tmp_path / "agent.toml"
+    path.write_text(
+        '[default]\ncontroller = "mppi"\n[default.config]\nnum_samples = 10\nhorizon = 4\n'
+        '["Pendulum-v1".config]\nnum_samples = 20\n'
+    )
+    _, table = load_agent_preset(str(path), "Pendulum-v1")
+    assert table["config"] == {"num_samples": 20, "horizon": 4}
+    _, table = load_agent_preset(str(path), "smppi_gym/PendulumSwingUp-v0")
+    assert table["config"]["num_samples"] == 10
+
+
+def test_unknown_keys_list_the_valid_ones(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['num_sample'\].*num_samples"):
+        config_from_dict(MPPIConfig, {"num_sample": 3})
+    path = tmp_path / "agent.toml"
+    path.write_text('[default]\ncontroller = "mppi"\nspeed = 3\n')
+    with pytest.raises(ValueError, match=r"\['speed'\].*valid keys: \['controller'"):
+        load_agent_preset(str(path), "Pendulum-v1")
+    env = tmp_path / "env.toml"
+    env.write_text('env_id = "Pendulum-v1"\nepisodes = 3\n')
+    with pytest.raises(ValueError, match=r"\['episodes'\].*env_id"):
+        load_env_preset(str(env))
+    with pytest.raises(ValueError, match="unknown agent preset"):
+        load_agent_preset("nope", "Pendulum-v1")
+
+
+def test_cli_help_lists_subcommands():
+    out = subprocess.run(
+        [sys.executable, "-m", "smppi_gym.cli", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "pendulum-study" in out
+
+
+def test_cli_smoke_run_writes_outputs(tmp_path, capsys):
+    rc = main(
+        [
+            "pendulum-study",
+            "--quick",
+            "--steps",
+            "40",
+            "--methods",
+            "mppi",
+            "smppi",
+            "--workers",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    for name in ("episodes.csv", "table.md", "costs.npz", "pendulum_costs_online_mlp.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    lines = (tmp_path / "episodes.csv").read_text().strip().splitlines()
+    assert len(lines) == 1 + 2 * 7
+    assert "| MPPI |" in capsys.readouterr().out
+
+
+def test_cli_reports_bad_preset_as_error(tmp_path, capsys):
+    bad = tmp_path / "env.toml"
+    bad.write_text('env_id = "smppi_gym/PendulumSwingUp-v0"\nsteps = 0\n')
+    assert main(["pendulum-study", "--env-preset", str(bad), "--out", str(tmp_path)]) == 2
+    assert "steps" in capsys.readouterr().err
