@@ -1,0 +1,314 @@
+"""The paper's learned vehicle model: an MLP on a history of states and actions (section V-B).
+
+The network sees the last ``h`` pairs of state ``x = [v_x, v_y, r]`` and action
+``a = [steering-wheel angle, desired speed]``, an input of ``(|x| + |a|) * h`` values, and predicts
+the change of ``x`` over one 0.1 s step. Hidden layers are 2x, 4x and 6x the input size (ReLU),
+then 2x the input size (linear), as in the paper's table. Inputs and outputs are normalised with
+statistics stored beside the weights.
+
+As a controller's dynamics model (:class:`LearnedVehicleModel`) the planning state is
+
+    [X, Y, psi, v_x, v_y, r, (x, a) of the h - 1 previous steps, oldest first]
+
+so the history travels with each of the K samples; the pose is integrated from the predicted
+velocities (midpoint rule), so a cost map can be looked up along the rollout.
+
+Files: ``<name>.pt`` holds the ``state_dict`` (loaded with ``weights_only=True``) and
+``<name>.json`` the metadata (h, sizes, normalisation, data and plant hashes, error table).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+STATE_DIM = 3
+ACTION_DIM = 2
+POSE_DIM = 3
+FORMAT_VERSION = 1
+
+
+class VehicleMLP(nn.Module):
+    """``(B, (|x| + |a|) h)`` raw features -> ``(B, |x|)`` raw state change (normalised inside)."""
+
+    input_mean: torch.Tensor
+    input_std: torch.Tensor
+    output_mean: torch.Tensor
+    output_std: torch.Tensor
+
+    def __init__(self, history: int, state_dim: int = STATE_DIM, action_dim: int = ACTION_DIM):
+        super().__init__()
+        if history < 1:
+            raise ValueError(f"history (h) must be >= 1, got {history}")
+        self.history, self.state_dim, self.action_dim = history, state_dim, action_dim
+        n = (state_dim + action_dim) * history
+        self.net = nn.Sequential(
+            nn.Linear(n, 2 * n),
+            nn.ReLU(),
+            nn.Linear(2 * n, 4 * n),
+            nn.ReLU(),
+            nn.Linear(4 * n, 6 * n),
+            nn.ReLU(),
+            nn.Linear(6 * n, 2 * n),
+            nn.Linear(2 * n, state_dim),
+        )
+        self.register_buffer("input_mean", torch.zeros(n))
+        self.register_buffer("input_std", torch.ones(n))
+        self.register_buffer("output_mean", torch.zeros(state_dim))
+        self.register_buffer("output_std", torch.ones(state_dim))
+
+    @property
+    def input_size(self) -> int:
+        return (self.state_dim + self.action_dim) * self.history
+
+    def set_normalisation(self, inputs: torch.Tensor, targets: torch.Tensor) -> None:
+        """Store mean and std of raw ``inputs`` ``(N, n)`` and ``targets`` ``(N, |x|)``."""
+        eps = 1e-6
+        self.input_mean.copy_(inputs.mean(0))
+        self.input_std.copy_(inputs.std(0).clamp_min(eps))
+        self.output_mean.copy_(targets.mean(0))
+        self.output_std.copy_(targets.std(0).clamp_min(eps))
+
+    def forward(self, raw_inputs: torch.Tensor) -> torch.Tensor:
+        """Raw features ``(B, n)`` -> raw predicted state change ``(B, |x|)``."""
+        z = (raw_inputs - self.input_mean) / self.input_std
+        return self.net(z) * self.output_std + self.output_mean
+
+
+def make_windows(
+    states: np.ndarray, actions: np.ndarray, history: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Training pairs from one trajectory.
+
+    Args:
+        states: ``(N + 1, 3)`` [v_x, v_y, r] at each step.
+        actions: ``(N, 2)`` the action applied after each state.
+        history: h.
+
+    Returns:
+        inputs ``(N - h + 1, 5 h)`` (oldest pair first) and targets ``(N - h + 1, 3)``, the change
+        ``x_{t+1} - x_t`` for the window ending at ``t``.
+    """
+    states, actions = np.asarray(states, np.float64), np.asarray(actions, np.float64)
+    if states.shape[0] != actions.shape[0] + 1:
+        raise ValueError(
+            f"states must have one row more than actions, got {states.shape} and {actions.shape}"
+        )
+    pairs = np.concatenate([states[:-1], actions], axis=1)
+    n = pairs.shape[0] - history + 1
+    if n <= 0:
+        return np.zeros((0, pairs.shape[1] * history)), np.zeros((0, states.shape[1]))
+    idx = np.arange(n)[:, None] + np.arange(history)[None, :]
+    inputs = pairs[idx].reshape(n, -1)
+    targets = states[history:] - states[history - 1 : -1]
+    return inputs, targets
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Offline training settings.
+
+    Attributes:
+        epochs: upper bound on passes over the training part.
+        batch_size: mini-batch size.
+        learning_rate: Adam step size.
+        holdout_fraction: share of the training set held out for early stopping.
+        patience: epochs without hold-out improvement before stopping.
+        seed: seeds the initial weights, the hold-out split and the batch order.
+    """
+
+    epochs: int = 200
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    holdout_fraction: float = 0.15
+    patience: int = 15
+    seed: int = 0
+
+
+def train_mlp(
+    inputs: np.ndarray, targets: np.ndarray, history: int, config: TrainingConfig = TrainingConfig()
+) -> tuple[VehicleMLP, dict[str, Any]]:
+    """Fit a :class:`VehicleMLP` with MSE and Adam, early-stopped on a hold-out part.
+
+    Returns the model with the best hold-out weights and a log (epochs run, losses).
+    """
+    gen = torch.Generator().manual_seed(config.seed)
+    torch.manual_seed(config.seed)  # nn.Linear's initialisation draws from the global generator
+    x = torch.as_tensor(inputs, dtype=torch.float32)
+    y = torch.as_tensor(targets, dtype=torch.float32)
+    if x.shape[0] != y.shape[0] or x.shape[0] < 2:
+        raise ValueError(
+            f"need matching inputs and targets with >= 2 rows, got {x.shape}, {y.shape}"
+        )
+    perm = torch.randperm(x.shape[0], generator=gen)
+    n_hold = max(1, round(config.holdout_fraction * x.shape[0]))
+    hold, fit = perm[:n_hold], perm[n_hold:]
+    model = VehicleMLP(history)
+    model.set_normalisation(x[fit], y[fit])
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    y_std = model.output_std
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
+        return torch.mean(((model(x[idx]) - y[idx]) / y_std) ** 2)
+
+    best, best_state, since, history_log = math.inf, None, 0, []
+    epochs_run = 0
+    for _ in range(config.epochs):
+        epochs_run += 1
+        model.train()
+        order = fit[torch.randperm(fit.shape[0], generator=gen)]
+        for start in range(0, order.shape[0], config.batch_size):
+            loss = loss_of(order[start : start + config.batch_size])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        with torch.no_grad():
+            hold_loss = float(loss_of(hold))
+        history_log.append(hold_loss)
+        if hold_loss < best - 1e-6:
+            best, since = hold_loss, 0
+            best_state = {k: v.clone() for k, v in model.state_dict().items()}
+        else:
+            since += 1
+            if since >= config.patience:
+                break
+    assert best_state is not None
+    model.load_state_dict(best_state)
+    model.eval()
+    return model, {
+        "epochs_run": epochs_run,
+        "best_holdout_loss": best,
+        "holdout_losses": history_log,
+    }
+
+
+class LearnedVehicleModel:
+    """A :class:`VehicleMLP` as the controller's batched dynamics model.
+
+    Planning state ``(K, 6 + 5 (h - 1))``: pose, velocities, then the previous ``h - 1`` pairs.
+    """
+
+    def __init__(
+        self,
+        net: VehicleMLP,
+        *,
+        dt: float = 0.1,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.net = net.to(device=device, dtype=dtype).eval()
+        self.dt = dt
+        self.history = net.history
+        self.pair = net.state_dim + net.action_dim
+        self.state_size = POSE_DIM + net.state_dim + self.pair * (net.history - 1)
+
+    def initial_state(self, pose_velocity: np.ndarray, past_pairs: np.ndarray) -> np.ndarray:
+        """Planning state from ``[X, Y, psi, v_x, v_y, r]`` and ``(h - 1, 5)`` past pairs."""
+        past = np.asarray(past_pairs, dtype=np.float64).reshape(self.history - 1, self.pair)
+        return np.concatenate(
+            [np.asarray(pose_velocity, dtype=np.float64).reshape(6), past.ravel()]
+        )
+
+    def step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``(K, state_size), (K, 2) -> (K, state_size)``."""
+        pose, vel, past = states[:, :3], states[:, 3:6], states[:, 6:]
+        current = torch.cat((vel, actions), dim=1)
+        features = torch.cat((past, current), dim=1)
+        new_vel = vel + self.net(features)
+        mid = 0.5 * (vel + new_vel)
+        psi_mid = pose[:, 2] + 0.5 * mid[:, 2] * self.dt
+        cos, sin = torch.cos(psi_mid), torch.sin(psi_mid)
+        new_pose = torch.stack(
+            (
+                pose[:, 0] + (mid[:, 0] * cos - mid[:, 1] * sin) * self.dt,
+                pose[:, 1] + (mid[:, 0] * sin + mid[:, 1] * cos) * self.dt,
+                pose[:, 2] + mid[:, 2] * self.dt,
+            ),
+            dim=1,
+        )
+        new_past = features[:, self.pair :]
+        return torch.cat((new_pose, new_vel, new_past), dim=1)
+
+
+@dataclass(frozen=True)
+class ModelMetadata:
+    """What travels with the weights."""
+
+    history: int
+    state_dim: int
+    action_dim: int
+    dt: float
+    plant_hash: str
+    data_hash: str
+    errors: dict[str, Any]
+    training: dict[str, Any]
+    format_version: int = FORMAT_VERSION
+
+
+def save_model(net: VehicleMLP, path: str | Path, metadata: ModelMetadata) -> tuple[Path, Path]:
+    """Write ``path`` (.pt weights, normalisation included) and its ``.json`` metadata."""
+    path = Path(path).with_suffix(".pt")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({k: v.detach().cpu() for k, v in net.state_dict().items()}, path)
+    meta_path = path.with_suffix(".json")
+    meta = asdict(metadata)
+    meta["normalisation"] = {
+        k: net.state_dict()[k].tolist()
+        for k in ("input_mean", "input_std", "output_mean", "output_std")
+    }
+    meta_path.write_text(json.dumps(meta, indent=2))
+    return path, meta_path
+
+
+def load_model(
+    path: str | Path,
+    *,
+    history: int | None = None,
+    state_dim: int = STATE_DIM,
+    action_dim: int = ACTION_DIM,
+    plant_hash: str | None = None,
+) -> tuple[VehicleMLP, ModelMetadata]:
+    """Load weights and metadata, checking them against what the caller expects.
+
+    Raises ValueError naming the file for a missing, corrupt or mismatched file; warns (naming the
+    file) when ``plant_hash`` differs from the one the model was trained on.
+    """
+    path = Path(path).with_suffix(".pt")
+    meta_path = path.with_suffix(".json")
+    for p in (path, meta_path):
+        if not p.is_file():
+            raise ValueError(f"{p}: model file not found")
+    try:
+        raw = json.loads(meta_path.read_text())
+        raw.pop("normalisation", None)
+        meta = ModelMetadata(**raw)
+    except (json.JSONDecodeError, TypeError) as err:
+        raise ValueError(f"{meta_path}: corrupt model metadata ({err})") from err
+    expected = {"history": history, "state_dim": state_dim, "action_dim": action_dim}
+    for key, want in expected.items():
+        if want is not None and getattr(meta, key) != want:
+            raise ValueError(f"{path}: model has {key}={getattr(meta, key)}, expected {key}={want}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a damaged archive
+        raise ValueError(f"{path}: corrupt model weights ({type(err).__name__}: {err})") from err
+    net = VehicleMLP(meta.history, meta.state_dim, meta.action_dim)
+    try:
+        net.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as err:
+        raise ValueError(f"{path}: weights do not match h={meta.history} ({err})") from err
+    if plant_hash is not None and plant_hash != meta.plant_hash:
+        warnings.warn(
+            f"{path}: trained on plant {meta.plant_hash}, this plant is {plant_hash}",
+            stacklevel=2,
+        )
+    net.eval()
+    return net, meta

@@ -1,0 +1,140 @@
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from smppi_gym.models.vehicle_mlp import (
+    LearnedVehicleModel,
+    ModelMetadata,
+    TrainingConfig,
+    VehicleMLP,
+    load_model,
+    make_windows,
+    save_model,
+    train_mlp,
+)
+
+
+def metadata(h=2, plant="abc"):
+    return ModelMetadata(
+        history=h,
+        state_dim=3,
+        action_dim=2,
+        dt=0.1,
+        plant_hash=plant,
+        data_hash="d",
+        errors={},
+        training={},
+    )
+
+
+def test_architecture_follows_the_paper_table():
+    net = VehicleMLP(history=4)
+    n = 5 * 4
+    linears = [m for m in net.net if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [
+        (n, 2 * n),
+        (2 * n, 4 * n),
+        (4 * n, 6 * n),
+        (6 * n, 2 * n),
+        (2 * n, 3),
+    ]
+    assert sum(isinstance(m, torch.nn.ReLU) for m in net.net) == 3
+
+
+def test_windows_pair_history_with_the_next_change():
+    states = np.arange(12, dtype=float).reshape(4, 3)
+    actions = 100 + np.arange(6, dtype=float).reshape(3, 2)
+    inputs, targets = make_windows(states, actions, history=2)
+    assert inputs.shape == (2, 10) and targets.shape == (2, 3)
+    np.testing.assert_array_equal(inputs[0], [0, 1, 2, 100, 101, 3, 4, 5, 102, 103])
+    np.testing.assert_array_equal(targets[0], states[2] - states[1])
+    with pytest.raises(ValueError, match="one row more"):
+        make_windows(states, actions[:2], 2)
+
+
+def test_training_learns_a_linear_system_and_is_seeded():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(600, 10))
+    y = x[:, :3] * 0.3 - 0.1 * x[:, 3:6] + 0.05
+    net_a, log = train_mlp(x, y, history=2, config=TrainingConfig(epochs=40, batch_size=32, seed=1))
+    net_b, _ = train_mlp(x, y, history=2, config=TrainingConfig(epochs=40, batch_size=32, seed=1))
+    with torch.no_grad():
+        pred = net_a(torch.as_tensor(x, dtype=torch.float32)).numpy()
+        same = net_b(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    np.testing.assert_array_equal(pred, same)
+    assert np.sqrt(np.mean((pred - y) ** 2)) < 0.1 * y.std()
+    assert log["epochs_run"] <= 40
+
+
+def test_batched_rollout_equals_single_sample_rollouts():
+    torch.manual_seed(0)
+    model = LearnedVehicleModel(VehicleMLP(history=3), dtype=torch.float64)
+    rng = np.random.default_rng(1)
+    states = torch.as_tensor(rng.normal(size=(6, model.state_size)))
+    actions = torch.as_tensor(rng.normal(size=(5, 6, 2)))
+    batched = states
+    for t in range(5):
+        batched = model.step(batched, actions[t])
+    for k in range(6):
+        single = states[k : k + 1]
+        for t in range(5):
+            single = model.step(single, actions[t, k : k + 1])
+        torch.testing.assert_close(single[0], batched[k], rtol=1e-12, atol=1e-12)
+
+
+def test_history_shifts_and_pose_integrates_velocity():
+    net = VehicleMLP(history=2)
+    torch.nn.init.zeros_(net.net[-1].weight)
+    torch.nn.init.zeros_(net.net[-1].bias)  # predicts no change: constant velocity
+    model = LearnedVehicleModel(net, dtype=torch.float64)
+    state = torch.tensor([[0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 9, 9, 9, 9, 9]], dtype=torch.float64)
+    nxt = model.step(state, torch.tensor([[0.5, 11.0]], dtype=torch.float64))
+    expected_pose = torch.tensor([1.0, 0, 0, 10, 0, 0], dtype=torch.float64)
+    torch.testing.assert_close(nxt[0, :6], expected_pose)
+    expected_past = torch.tensor([10.0, 0, 0, 0.5, 11.0], dtype=torch.float64)
+    torch.testing.assert_close(nxt[0, 6:], expected_past)
+
+
+def test_save_load_round_trip(tmp_path):
+    net = VehicleMLP(history=2)
+    net.set_normalisation(torch.randn(50, 10), torch.randn(50, 3))
+    save_model(net, tmp_path / "m", metadata())
+    loaded, meta = load_model(tmp_path / "m", history=2, plant_hash="abc")
+    x = torch.randn(4, 10)
+    torch.testing.assert_close(loaded(x), net(x))
+    assert meta.history == 2
+    assert "input_mean" in json.loads((tmp_path / "m.json").read_text())["normalisation"]
+
+
+def test_each_mismatch_raises_a_clear_error(tmp_path):
+    save_model(VehicleMLP(history=2), tmp_path / "m", metadata())
+    with pytest.raises(ValueError, match=r"m\.pt: model has history=2, expected history=4"):
+        load_model(tmp_path / "m", history=4)
+    with pytest.raises(ValueError, match="state_dim=3, expected state_dim=4"):
+        load_model(tmp_path / "m", state_dim=4)
+    with pytest.raises(ValueError, match="action_dim"):
+        load_model(tmp_path / "m", action_dim=1)
+    with pytest.warns(UserWarning, match=r"m\.pt: trained on plant abc"):
+        load_model(tmp_path / "m", plant_hash="other")
+    (tmp_path / "m.pt").write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match=r"m\.pt: corrupt model weights"):
+        load_model(tmp_path / "m")
+    (tmp_path / "m.json").write_text("{broken")
+    with pytest.raises(ValueError, match=r"m\.json: corrupt model metadata"):
+        load_model(tmp_path / "m")
+    with pytest.raises(ValueError, match="not found"):
+        load_model(tmp_path / "absent")
+
+
+def test_weights_for_another_h_are_rejected(tmp_path):
+    save_model(VehicleMLP(history=4), tmp_path / "m", metadata(h=4))
+    meta = json.loads((tmp_path / "m.json").read_text())
+    meta["history"] = 2
+    (tmp_path / "m.json").write_text(json.dumps(meta))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="do not match h=2"):
+            load_model(tmp_path / "m")
