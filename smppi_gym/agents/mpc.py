@@ -12,7 +12,9 @@ from smppi_gym.control.controllers import MPPI, SMPPI, Diagnostics
 
 
 class MPCTask(Protocol):
-    """What an env contributes to MPC: state extraction and bounds (costs go to the controller)."""
+    """What an env contributes to MPC: the planning state from an observation (the costs go to
+    the controller). ``record`` sees each applied action, so a task can keep a state-action
+    history for a model that needs one; ``reset`` clears it."""
 
     @property
     def observation_shape(self) -> tuple[int, ...]: ...
@@ -21,6 +23,10 @@ class MPCTask(Protocol):
     def action_dim(self) -> int: ...
 
     def state_from(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+    def record(self, action: np.ndarray) -> None: ...
 
 
 class OnlineLearner(Protocol):
@@ -59,6 +65,7 @@ class MPCAgent:
 
     def reset(self, seed: int | None = None) -> None:
         self.controller.reset(seed)
+        self.task.reset()
         if self.learner is not None:
             self.learner.reset(seed)
         self._prev = None
@@ -71,5 +78,6 @@ class MPCAgent:
         dtype = self.controller.dtype
         action = self.controller.command(torch.as_tensor(state, dtype=dtype)).cpu().numpy()
         action = action.astype(np.float64)
+        self.task.record(action)
         self._prev = (state, action)
         return action

@@ -52,6 +52,12 @@ class PendulumTask:
         """[theta, theta_dot] from an observation ``(3,)``; ``info`` is not needed."""
         return np.array([np.arctan2(obs[1], obs[0]), obs[2]], dtype=np.float64)
 
+    def reset(self) -> None:
+        """Nothing to clear: the pendulum's planning state is the observation alone."""
+
+    def record(self, action: np.ndarray) -> None:
+        """Nothing to keep: the pendulum models need no action history."""
+
     def dynamics(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The analytic twin, ``(K, 2), (K, 1) -> (K, 2)``."""
         return pendulum_dynamics(states, actions, self.params)

@@ -1,0 +1,121 @@
+"""The kart's MPC task: the paper's cost (section V-C) and the planning state from observations.
+
+``c(x) = alpha_track Track + alpha_speed Speed + alpha_slip Slip`` with
+
+- ``Track = 0.9^t * 10000 * M(X, Y)``, M = 1 outside the track and 0 inside (the signed-distance
+  cost map of :mod:`smppi_gym.envs.kart.track`, bilinear, thresholded at the edge);
+- ``Speed = (v_x - v_ref)^2``;
+- ``Slip = sigma^2 + 10000 * I(|sigma| > 0.2)``, ``sigma = -atan(v_y / |v_x|)``.
+
+Like every running cost of the sampling core it scores the post-step state. Every planning state
+this task sees starts with ``[X, Y, psi, v_x, v_y, r]``: the learned model's (followed by its
+history) and the oracle twin's full plant state alike, so one cost serves both models.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from smppi_gym.envs.kart.track import Course
+
+
+@dataclass(frozen=True)
+class KartCostWeights:
+    """Weights and constants of the paper's cost (the paper does not publish the alphas; 1 each).
+
+    Attributes:
+        v_ref: reference speed (m/s), 40 km/h in the validation runs.
+        track, speed, slip: alpha_1..alpha_3.
+        track_penalty: the 10000 of Track.
+        track_discount: the 0.9 of Track, per horizon step.
+        slip_limit: |sigma| above which a sample is rejected (rad).
+        slip_penalty: the 10000 of Slip.
+        min_speed: floor of |v_x| inside atan, so a standing car has a finite slip angle (m/s).
+    """
+
+    v_ref: float = 40.0 / 3.6
+    track: float = 1.0
+    speed: float = 1.0
+    slip: float = 1.0
+    track_penalty: float = 10000.0
+    track_discount: float = 0.9
+    slip_limit: float = 0.2
+    slip_penalty: float = 10000.0
+    min_speed: float = 0.5
+
+
+class KartCost:
+    """Batched running cost ``(states (K, n >= 6), actions (K, 2), t) -> (K,)``."""
+
+    def __init__(
+        self,
+        course: Course,
+        weights: KartCostWeights = KartCostWeights(),
+        *,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.weights = weights
+        self.cost_map = course.cost_map().to_torch(device=device, dtype=dtype)
+
+    def __call__(self, states: torch.Tensor, actions: torch.Tensor, t: int) -> torch.Tensor:
+        w = self.weights
+        x, y, v_x, v_y = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
+        track = (w.track_discount**t * w.track_penalty) * self.cost_map.lookup(x, y)
+        speed = (v_x - w.v_ref) ** 2
+        sigma = -torch.atan(v_y / v_x.abs().clamp_min(w.min_speed))
+        slip = sigma**2 + w.slip_penalty * (sigma.abs() > w.slip_limit).to(states.dtype)
+        return w.track * track + w.speed * speed + w.slip * slip
+
+
+class KartHistoryTask:
+    """Planning state for a history model from the default ``paper`` observation.
+
+    Observation ``[v_x, v_y, r, X, Y, psi]``; planning state ``[X, Y, psi, v_x, v_y, r]`` followed
+    by the last ``history - 1`` pairs ``(v_x, v_y, r, steering, v_des)``, oldest first. Until that
+    many actions were applied, the history repeats the first observed state with the action that
+    holds it (zero steering, the current speed). The history restarts when the env reports that
+    the car was put back at the start (``info["off_track"]``) or, without info, when the car
+    jumps farther than ``jump_distance`` in one step.
+    """
+
+    observation_shape: tuple[int, ...] = (6,)
+    action_dim: int = 2
+
+    def __init__(self, history: int, *, dt: float = 0.1, jump_distance: float = 5.0) -> None:
+        self.history = history
+        self.dt = dt
+        self.jump_distance = jump_distance
+        self.reset()
+
+    def reset(self) -> None:
+        self._pairs: list[np.ndarray] = []
+        self._last_xy: np.ndarray | None = None
+        self._last_velocity: np.ndarray | None = None
+
+    def state_from(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        velocity, pose = np.asarray(obs[:3], np.float64), np.asarray(obs[3:6], np.float64)
+        moved_back = bool(info.get("off_track", False)) if info is not None else False
+        if self._last_xy is not None and np.hypot(*(pose[:2] - self._last_xy)) > self.jump_distance:
+            moved_back = True
+        if moved_back:
+            self._pairs.clear()
+        self._last_xy, self._last_velocity = pose[:2].copy(), velocity
+        need = self.history - 1
+        past = self._pairs[-need:] if need else []
+        if len(past) < need:
+            filler = np.concatenate([velocity, [0.0, velocity[0]]])
+            past = [filler] * (need - len(past)) + past
+        flat = np.concatenate(past) if past else np.zeros(0)
+        return np.concatenate([pose, velocity, flat])
+
+    def record(self, action: np.ndarray) -> None:
+        """Append the applied action with the state it was applied in."""
+        if self._last_velocity is None:
+            raise RuntimeError("record() before state_from(): no state to pair the action with")
+        self._pairs.append(np.concatenate([self._last_velocity, np.asarray(action, np.float64)]))
+        del self._pairs[: max(0, len(self._pairs) - self.history)]
