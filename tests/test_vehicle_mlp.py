@@ -98,6 +98,17 @@ def test_history_shifts_and_pose_integrates_velocity():
     torch.testing.assert_close(nxt[0, 6:], expected_past)
 
 
+def test_folded_layers_compute_the_same_function():
+    net = VehicleMLP(history=4).double()
+    net.set_normalisation(
+        torch.randn(80, 20, dtype=torch.float64) * 3 + 1, torch.randn(80, 3).double()
+    )
+    model = LearnedVehicleModel(net, dtype=torch.float64)
+    x = torch.randn(64, 20, dtype=torch.float64) * 3
+    torch.testing.assert_close(model.predict_change(x), net(x), rtol=1e-10, atol=1e-10)
+    assert len(model.layers) == 4
+
+
 def test_save_load_round_trip(tmp_path):
     net = VehicleMLP(history=2)
     net.set_normalisation(torch.randn(50, 10), torch.randn(50, 3))

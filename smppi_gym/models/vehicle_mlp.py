@@ -209,6 +209,17 @@ class LearnedVehicleModel:
         self.history = net.history
         self.pair = net.state_dim + net.action_dim
         self.state_size = POSE_DIM + net.state_dim + self.pair * (net.history - 1)
+        self.layers = fold_layers(self.net)
+
+    def predict_change(self, features: torch.Tensor) -> torch.Tensor:
+        """Raw features ``(K, n)`` -> state change ``(K, |x|)`` through the folded layers."""
+        z = features
+        last = len(self.layers) - 1
+        for i, (weight, bias) in enumerate(self.layers):
+            z = torch.addmm(bias, z, weight)
+            if i < last:
+                z = z.relu_() if torch.is_inference_mode_enabled() else torch.relu(z)
+        return z
 
     def initial_state(self, pose_velocity: np.ndarray, past_pairs: np.ndarray) -> np.ndarray:
         """Planning state from ``[X, Y, psi, v_x, v_y, r]`` and ``(h - 1, 5)`` past pairs."""
@@ -219,23 +230,34 @@ class LearnedVehicleModel:
 
     def step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``(K, state_size), (K, 2) -> (K, state_size)``."""
-        pose, vel, past = states[:, :3], states[:, 3:6], states[:, 6:]
-        current = torch.cat((vel, actions), dim=1)
-        features = torch.cat((past, current), dim=1)
-        new_vel = vel + self.net(features)
-        mid = 0.5 * (vel + new_vel)
-        psi_mid = pose[:, 2] + 0.5 * mid[:, 2] * self.dt
+        pose, vel = states[:, :3], states[:, 3:6]
+        features = torch.cat((states[:, 6:], vel, actions), dim=1)
+        delta = self.predict_change(features)
+        mid = vel + 0.5 * delta
+        psi_mid = pose[:, 2] + (0.5 * self.dt) * mid[:, 2]
         cos, sin = torch.cos(psi_mid), torch.sin(psi_mid)
-        new_pose = torch.stack(
-            (
-                pose[:, 0] + (mid[:, 0] * cos - mid[:, 1] * sin) * self.dt,
-                pose[:, 1] + (mid[:, 0] * sin + mid[:, 1] * cos) * self.dt,
-                pose[:, 2] + mid[:, 2] * self.dt,
-            ),
-            dim=1,
-        )
-        new_past = features[:, self.pair :]
-        return torch.cat((new_pose, new_vel, new_past), dim=1)
+        v_x, v_y = mid[:, 0], mid[:, 1]
+        rates = torch.stack((v_x * cos - v_y * sin, v_x * sin + v_y * cos, mid[:, 2]), dim=1)
+        return torch.cat((pose + rates * self.dt, vel + delta, features[:, self.pair :]), dim=1)
+
+
+@torch.no_grad()
+def fold_layers(net: VehicleMLP) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The network as ``(weight (in, out), bias (out,))`` pairs for ``addmm``, with the input and
+    output normalisation folded into the first and last layers and the two final linear layers
+    (no activation between them) merged into one: the same function in fewer, larger ops."""
+    linears = [m for m in net.net if isinstance(m, nn.Linear)]
+    weights = [m.weight.detach().clone() for m in linears]
+    biases = [m.bias.detach().clone() for m in linears]
+    # x_norm = (x - mean) / std, so W x_norm + b = (W / std) x + (b - (W / std) mean).
+    weights[0] = weights[0] / net.input_std
+    biases[0] = biases[0] - weights[0] @ net.input_mean
+    merged_w = weights[-1] @ weights[-2]
+    merged_b = weights[-1] @ biases[-2] + biases[-1]
+    weights[-2:], biases[-2:] = [merged_w], [merged_b]
+    weights[-1] = weights[-1] * net.output_std[:, None]
+    biases[-1] = biases[-1] * net.output_std + net.output_mean
+    return [(w.T.contiguous(), b.contiguous()) for w, b in zip(weights, biases, strict=True)]
 
 
 @dataclass(frozen=True)
