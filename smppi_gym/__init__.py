@@ -3,6 +3,7 @@
 Importing the package registers its environments (idempotently):
 
 - ``smppi_gym/PendulumSwingUp-v0``
+- ``smppi_gym/KartTrack-v0`` (with a ``vector_entry_point`` for ``gymnasium.make_vec``)
 """
 
 from __future__ import annotations
@@ -19,6 +20,13 @@ def register_envs() -> None:
             id="smppi_gym/PendulumSwingUp-v0",
             entry_point="smppi_gym.envs.pendulum:PendulumSwingUpEnv",
             max_episode_steps=1000,
+        )
+    if "smppi_gym/KartTrack-v0" not in gym.registry:
+        gym.register(
+            id="smppi_gym/KartTrack-v0",
+            entry_point="smppi_gym.envs.kart.env:KartTrackEnv",
+            vector_entry_point="smppi_gym.envs.kart.vector:KartTrackVectorEnv",
+            max_episode_steps=5000,
         )
 
 
