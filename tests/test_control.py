@@ -361,3 +361,95 @@ def test_state_validation():
         ctrl.command(torch.tensor([np.nan, 0.0]))
     with pytest.raises(ValueError, match="1-D"):
         ctrl.command(torch.zeros(2, 2))
+
+
+# --- compile_rollout: the torch.compile path plans what the eager one does --------------------
+
+
+def _compiled_and_eager(cls, cfg, **kw):
+    return [
+        cls(TASK.dynamics, TASK.running_cost, cfg, action_dim=1, compile_rollout=c, **kw)
+        for c in (False, True)
+    ]
+
+
+def _cat_dynamics(x, u):
+    return torch.cat((x[:, :1] + 0.1 * x[:, 1:], x[:, 1:] + 0.1 * u), dim=1)
+
+
+def test_fold_select_of_cat_reads_columns_from_their_producers():
+    """The graph pass behind ``compile_rollout`` is exact and removes the per-step ``cat``."""
+    from torch._decomp import get_decompositions
+    from torch.fx.experimental.proxy_tensor import make_fx
+
+    from smppi_gym.control.controllers import _fold_select_of_cat
+
+    def pendulum_two_steps(x, u):
+        return TASK.running_cost(TASK.dynamics(TASK.dynamics(x, u), u), u, 0)
+
+    def cat_two_steps(x, u):
+        y = _cat_dynamics(_cat_dynamics(x, u), u)
+        return y[:, 0] + y.unbind(-1)[1] + y[:, -1:].sum(1)
+
+    def spanning_slice(x, u):  # reads both parts: the cat must stay
+        return _cat_dynamics(x, u)[:, 0:2].sum(1)
+
+    x, u = torch.randn(8, 2, dtype=torch.float64), torch.randn(8, 1, dtype=torch.float64)
+    decomps = get_decompositions([torch.ops.aten.stack])
+    for fn, folds in ((pendulum_two_steps, True), (cat_two_steps, True), (spanning_slice, False)):
+        gm = make_fx(fn, decomposition_table=decomps, tracing_mode="fake")(x, u)
+        assert any(n.target is torch.ops.aten.cat.default for n in gm.graph.nodes)
+        _fold_select_of_cat(gm.graph)
+        gm.recompile()
+        left = any(n.target is torch.ops.aten.cat.default for n in gm.graph.nodes)
+        assert left is not folds
+        torch.testing.assert_close(gm(x, u), fn(x, u), rtol=0, atol=0)
+
+
+@pytest.mark.slow  # the first torch.compile in a fresh environment takes ~20 s on CPU
+def test_compiled_rollout_gives_the_same_commands_as_eager():
+    small = dict(num_samples=64, horizon=6, seed=5)
+    mppi_cfg = MPPIConfig(noise_sigma=1.0, action_low=-2.0, action_high=2.0, **small)
+    smppi_cfg = SMPPIConfig(
+        noise_sigma=400.0,
+        derivative_low=-160.0,
+        derivative_high=160.0,
+        action_low=-2.0,
+        action_high=2.0,
+        dt=0.05,
+        **small,
+    )
+    for cls, cfg in ((MPPI, mppi_cfg), (SMPPI, smppi_cfg)):
+        eager, compiled = _compiled_and_eager(cls, cfg)
+        x = torch.tensor([np.pi, 0.5])
+        for _ in range(8):
+            a_eager, a_compiled = eager.command(x), compiled.command(x.numpy())
+            torch.testing.assert_close(a_compiled, a_eager, rtol=1e-4, atol=1e-4)
+            torch.testing.assert_close(
+                compiled.diagnostics.sample_costs,
+                eager.diagnostics.sample_costs,
+                rtol=1e-5,
+                atol=1e-4,
+            )
+            x = TASK.dynamics(x[None], a_eager[None])[0]
+
+
+@pytest.mark.slow
+def test_compiled_rollout_with_cat_dynamics_and_terminal_cost():
+    """A second graph shape: the state built with ``torch.cat`` of columns, a terminal cost."""
+    dynamics = _cat_dynamics
+
+    def running_cost(x, u, t):
+        return x[:, 0] ** 2 + 0.1 * x[:, 1] ** 2 + 0.01 * u[:, 0] ** 2
+
+    def terminal_cost(x):
+        return 10.0 * x[:, 0] ** 2
+
+    cfg = MPPIConfig(num_samples=32, horizon=5, noise_sigma=1.0, seed=2)
+    eager, compiled = (
+        MPPI(dynamics, running_cost, cfg, terminal_cost=terminal_cost, compile_rollout=c)
+        for c in (False, True)
+    )
+    for _ in range(3):
+        x = torch.tensor([1.0, -0.5])
+        torch.testing.assert_close(compiled.command(x), eager.command(x), rtol=1e-4, atol=1e-5)

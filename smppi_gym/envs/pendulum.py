@@ -87,21 +87,24 @@ def pendulum_dynamics(
     """
     if torque.shape[-1:] == (1,) and torque.dim() == state.dim():
         torque = torque[..., 0]
-    theta, theta_dot = state[..., 0], state[..., 1]
+    # Few, fused ops (this runs T times per command): the constants are folded into ``alpha``.
+    theta, theta_dot = state.unbind(-1)
     u = torque.clamp(-params.max_torque, params.max_torque)
     g, m, length, dt = params.gravity, params.mass, params.length, params.dt
     new_theta_dot = (
-        theta_dot + (3 * g / (2 * length) * torch.sin(theta) + 3.0 / (m * length**2) * u) * dt
+        torch.add(theta_dot, torch.sin(theta), alpha=3 * g / (2 * length) * dt)
+        .add_(u, alpha=3.0 / (m * length**2) * dt)
+        .clamp(-params.max_speed, params.max_speed)
     )
-    new_theta_dot = new_theta_dot.clamp(-params.max_speed, params.max_speed)
-    new_theta = theta + new_theta_dot * dt
+    new_theta = torch.add(theta, new_theta_dot, alpha=dt)
     return torch.stack((new_theta, new_theta_dot), dim=-1)
 
 
 def pendulum_state_cost(state: torch.Tensor) -> torch.Tensor:
     """The paper's state cost ``theta^2 + 0.1 theta_dot^2`` (theta wrapped), shape ``(...,)``."""
-    theta = angle_normalize(state[..., 0])
-    return theta**2 + 0.1 * state[..., 1] ** 2
+    theta, theta_dot = state.unbind(-1)
+    wrapped = (theta + np.pi).remainder_(2 * np.pi).sub_(np.pi)  # angle_normalize, fewer ops
+    return torch.addcmul(wrapped * wrapped, theta_dot, theta_dot, value=0.1)
 
 
 class PendulumSwingUpEnv(gym.Env[np.ndarray, np.ndarray]):
