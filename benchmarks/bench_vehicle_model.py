@@ -41,25 +41,26 @@ def main() -> None:
     print(f"h={args.history}, T={args.horizon}, float32, CPU, {args.threads} thread(s)")
     print("| K | rollout ms | matmul floor ms | ratio |")
     print("|---|---|---|---|")
+
+    @torch.inference_mode()
+    def rollout(states: torch.Tensor, actions: torch.Tensor) -> None:
+        x = states
+        for t in range(args.horizon):
+            x = model.step(x, actions[t])
+
+    @torch.inference_mode()
+    def floor(features: torch.Tensor) -> None:
+        for _ in range(args.horizon):
+            z = features
+            for weight, bias in model.layers:
+                z = torch.addmm(bias, z, weight)
+
     for k in (1000, 10000):
         states = torch.randn(k, model.state_size)
         actions = torch.randn(args.horizon, k, 2)
         features = torch.randn(k, model.net.input_size)
-
-        @torch.inference_mode()
-        def rollout() -> None:
-            x = states
-            for t in range(args.horizon):
-                x = model.step(x, actions[t])
-
-        @torch.inference_mode()
-        def floor() -> None:
-            for _ in range(args.horizon):
-                z = features
-                for weight, bias in model.layers:
-                    z = torch.addmm(bias, z, weight)
-
-        r, f = median_seconds(rollout, args.repeats), median_seconds(floor, args.repeats)
+        r = median_seconds(lambda s=states, a=actions: rollout(s, a), args.repeats)
+        f = median_seconds(lambda x=features: floor(x), args.repeats)
         print(f"| {k} | {r * 1e3:.1f} | {f * 1e3:.1f} | {r / f:.2f} |")
 
 

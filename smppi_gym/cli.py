@@ -53,6 +53,105 @@ def _pendulum_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_rl(args: argparse.Namespace) -> int:
+    import torch
+
+    from smppi_gym.rl import train_from_preset
+
+    torch.set_num_threads(args.threads)
+    result = train_from_preset(
+        args.env,
+        args.preset or args.algo,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        out=args.out,
+        progress=not args.no_progress,
+    )
+    meta = result.metadata
+    print(
+        f"wrote {result.policy_path} ({result.policy_path.stat().st_size / 1024:.0f} KiB) and "
+        f"{result.policy_path.with_suffix('.json')}: {meta['algo']} {meta['timesteps']} steps in "
+        f"{meta['train_wall_time_s']:.0f} s, evaluation return {meta['eval']['mean_reward']:.1f} "
+        f"± {meta['eval']['std_reward']:.1f} over {len(meta['eval']['returns'])} episodes"
+    )
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from smppi_gym import compare
+
+    start = time.perf_counter()
+    result = compare.run_comparison(
+        args.env_preset,
+        args.agents,
+        args.out,
+        workers=args.workers,
+        backend=args.backend,
+        address=args.address,
+        steps=args.steps,
+        seeds=args.seeds,
+        figures=not args.no_figures,
+    )
+    print(result.table)
+    print(
+        f"wrote {args.out}/episodes.csv, summary.json, actions.npz, table.md and figures in "
+        f"{time.perf_counter() - start:.0f} s ({result.ran} episodes run, {result.skipped} "
+        f"already on disk)"
+    )
+    for failure in result.failures:
+        print(f"FAILED episode {failure['episode_id']}: {failure['error']}", file=sys.stderr)
+    return 1 if result.failures else 0
+
+
+def _collect_data(args: argparse.Namespace) -> int:
+    from smppi_gym.models import vehicle_data as data
+
+    start = time.perf_counter()
+    mu_values = args.mu or list(data.TRAINING_MU)
+    train = data.collect(
+        mu_values=mu_values, duration=args.duration, seed=args.seed, progress=not args.no_progress
+    )
+    validation = data.collect_validation(duration=args.duration, seed=args.seed)
+    out = Path(args.out)
+    common = {"plant_hash": data.plant_hash(), "seed": args.seed, "duration_s": args.duration}
+    train_path = data.save_segments(out / "vehicle_train.npz", train, kind="train", **common)
+    val_path = data.save_segments(
+        out / "vehicle_validation.npz", validation, kind="validation", **common
+    )
+    steps = sum(len(s.actions) for s in train)
+    print(
+        f"wrote {train_path} ({len(train)} segments, {steps} steps = {steps / 600:.0f} min at "
+        f"10 Hz, mu {mu_values}) and {val_path} ({len(validation)} segments) in "
+        f"{time.perf_counter() - start:.0f} s"
+    )
+    return 0
+
+
+def _train_model(args: argparse.Namespace) -> int:
+    import torch
+
+    from smppi_gym.models.vehicle_mlp import TrainingConfig
+    from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS, run_training
+
+    torch.set_num_threads(args.threads)
+    data = Path(args.data)
+    start = time.perf_counter()
+    report = run_training(
+        data / "vehicle_train.npz",
+        data / "vehicle_validation.npz",
+        args.out,
+        histories=args.history,
+        config=TrainingConfig(epochs=args.epochs, seed=args.seed),
+        ship_to=DEFAULT_WEIGHTS if args.ship else None,
+    )
+    print(report)
+    print(
+        f"wrote {args.out}/report.md, report.json, predictions.png and vehicle_mlp.pt/.json "
+        f"in {time.perf_counter() - start:.0f} s"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
@@ -80,6 +179,74 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tune", action="store_true", help="run the tuning grid on the tuning seeds")
     p.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
     p.set_defaults(func=_pendulum_study)
+
+    t = sub.add_parser(
+        "train-rl",
+        help="train a stable-baselines3 agent (SAC, TD3, PPO) from an agent preset",
+        description="Train an SB3 agent; saves the policy (no optimizer state) and JSON metadata.",
+    )
+    t.add_argument("--env", default="smppi_gym/PendulumSwingUp-v0", help="env id")
+    t.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo"])
+    t.add_argument("--preset", help="agent preset name or .toml path (default: the algo's)")
+    t.add_argument("--timesteps", type=int, help="override the preset's training timesteps")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", help="policy file (.pt); metadata goes beside it as .json")
+    t.add_argument("--threads", type=int, default=1, help="torch threads")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_train_rl)
+
+    c = sub.add_parser(
+        "compare",
+        help="every agent on the same seeded episodes of an env preset: table, CSV, figures",
+        description=(
+            "Compare agents on the same seeded episodes. With no arguments: the short pendulum "
+            "comparison (MPPI, SMPPI, SAC; 3 initial velocities, 1 seed, 1000 steps). Finished "
+            "episodes are kept in OUT/episodes/ and skipped when the command is rerun."
+        ),
+    )
+    c.add_argument("--env-preset", default="pendulum_compare", help="env preset or .toml path")
+    c.add_argument(
+        "--agents", nargs="+", default=["mppi", "smppi", "sac"], help="agent presets or paths"
+    )
+    c.add_argument("--out", default="runs/compare", help="output folder")
+    c.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
+    c.add_argument("--backend", default="local", choices=["local", "ray"])
+    c.add_argument("--address", help="Ray cluster address (default: start a local instance)")
+    c.add_argument("--steps", type=int, help="override the preset's steps per episode")
+    c.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds")
+    c.add_argument("--no-figures", action="store_true", help="skip the figures")
+    c.set_defaults(func=_compare)
+
+    d = sub.add_parser(
+        "collect-data",
+        help="drive the kart plant through the paper's manoeuvres (training and validation data)",
+        description=(
+            "Zig-zag and high-speed driving in both directions and sliding on the flat area, 2 "
+            "minutes each per friction level, plus the validation-friction runs; seeded."
+        ),
+    )
+    d.add_argument("--out", default="data", help="folder for vehicle_train.npz, *_validation.npz")
+    d.add_argument("--mu", nargs="+", type=float, help="friction levels (default 0.4 ... 1.0)")
+    d.add_argument("--duration", type=float, default=120.0, help="seconds per manoeuvre")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    d.set_defaults(func=_collect_data)
+
+    m = sub.add_parser(
+        "train-model",
+        help="train the learned vehicle model (sweep over h) and print the error tables",
+        description="Train the paper's history MLP on collected data, one model per h.",
+    )
+    m.add_argument("--data", default="data", help="folder written by collect-data")
+    m.add_argument("--out", default="runs/vehicle_model", help="output folder")
+    m.add_argument("--history", nargs="+", type=int, default=[1, 2, 4, 8], help="values of h")
+    m.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--threads", type=int, default=1, help="torch threads")
+    m.add_argument(
+        "--ship", action="store_true", help="also overwrite the weights shipped in the package"
+    )
+    m.set_defaults(func=_train_model)
     return parser
 
 

@@ -89,3 +89,27 @@ def smoothness_summary(
         "total_variation": total_variation(actions, action_range),
         "smoothness_sm": smoothness_sm(actions, sample_rate, action_range),
     }
+
+
+def plan_change(plans: np.ndarray, action_range: np.ndarray | float | None = None) -> np.ndarray:
+    """``(m,)`` the mean i-axis change between consecutive plans (see the module docstring).
+
+    ``plans`` is ``(N, T, m)`` (or ``(N, T)`` for one action dimension), one plan per control
+    step, before the shift. Fewer than two plans, or T = 1, give zeros.
+    """
+    p = np.asarray(plans, dtype=np.float64)
+    if p.ndim == 2:
+        p = p[:, :, None]
+    if p.ndim != 3:
+        raise ValueError(f"plans must have shape (N, T) or (N, T, m), got {p.shape}")
+    n, horizon, m = p.shape
+    if action_range is not None:
+        rng = np.broadcast_to(np.asarray(action_range, dtype=np.float64), (m,))
+        if np.any(~np.isfinite(rng)) or np.any(rng <= 0):
+            raise ValueError(
+                f"action_range must be positive and finite per dimension, got {rng.tolist()}"
+            )
+        p = p / rng
+    if n < 2 or horizon < 2:
+        return np.zeros(m)
+    return np.abs(p[1:, :-1] - p[:-1, 1:]).mean(axis=(0, 1))

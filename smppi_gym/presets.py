@@ -88,6 +88,71 @@ BUILTIN_AGENT_PRESETS: dict[str, dict[str, Any]] = {
     ),
 }
 
+# Reinforcement-learning agents (stable-baselines3), kept apart from the MPC presets above so code
+# that builds every MPC preset keeps working. ``policy`` names a shipped file in
+# ``smppi_gym/policies`` (without suffix) or a path; ``hyperparams`` go to the SB3 constructor;
+# ``training`` configures ``smppi-gym train-rl`` (see :class:`smppi_gym.rl.TrainingConfig`).
+# SAC follows rl-baselines3-zoo's Pendulum-v1 settings (learning_rate 1e-3, otherwise SB3's
+# defaults) with a 64x64 network so the shipped policy stays small.
+_SAC_DEFAULT: dict[str, Any] = {
+    "kind": "sb3",
+    "algo": "sac",
+    "label": "SAC",
+    "hyperparams": {"learning_rate": 1e-3, "policy_kwargs": {"net_arch": [64, 64]}},
+    "training": {"timesteps": 20000, "eval_freq": 2500, "eval_episodes": 3},
+}
+_PENDULUM_RL_TRAINING: dict[str, Any] = {
+    "episode_steps": 200,
+    "reset_ranges": {"theta": [-3.141592653589793, 3.141592653589793], "theta_dot": [-1.0, 1.0]},
+}
+BUILTIN_RL_PRESETS: dict[str, dict[str, Any]] = {
+    "sac": {
+        "default": _SAC_DEFAULT,
+        PENDULUM_ID: {
+            "policy": "pendulum_swingup_sac",
+            "training": dict(_PENDULUM_RL_TRAINING, timesteps=20000),
+        },
+    },
+    "td3": {
+        "default": {
+            "kind": "sb3",
+            "algo": "td3",
+            "label": "TD3",
+            "hyperparams": {
+                "learning_rate": 1e-3,
+                "gamma": 0.98,
+                "buffer_size": 200000,
+                "learning_starts": 10000,
+                "action_noise_std": 0.1,
+                "policy_kwargs": {"net_arch": [64, 64]},
+            },
+            "training": {"timesteps": 20000, "eval_freq": 2500, "eval_episodes": 3},
+        },
+        PENDULUM_ID: {"training": dict(_PENDULUM_RL_TRAINING)},
+    },
+    "ppo": {
+        "default": {
+            "kind": "sb3",
+            "algo": "ppo",
+            "label": "PPO",
+            "hyperparams": {
+                "n_steps": 1024,
+                "gae_lambda": 0.95,
+                "gamma": 0.9,
+                "n_epochs": 10,
+                "ent_coef": 0.0,
+                "learning_rate": 1e-3,
+                "clip_range": 0.2,
+                "use_sde": True,
+                "sde_sample_freq": 4,
+                "policy_kwargs": {"net_arch": [64, 64]},
+            },
+            "training": {"timesteps": 100000, "n_envs": 4, "eval_freq": 10000, "eval_episodes": 3},
+        },
+        PENDULUM_ID: {"training": dict(_PENDULUM_RL_TRAINING)},
+    },
+}
+
 BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
     "pendulum_swingup": {
         "env_id": PENDULUM_ID,
@@ -96,10 +161,22 @@ BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
         "seeds": [0, 1, 2],
         "tuning_seeds": [100],
         "reset_options": [{"theta_dot": float(v)} for v in range(-3, 4)],
-    }
+    },
+    # The README's short comparison (MPPI, SMPPI, SAC): 3 initial velocities, 1 seed, 1000 steps.
+    "pendulum_compare": {
+        "env_id": PENDULUM_ID,
+        "kwargs": {},
+        "steps": 1000,
+        "seeds": [0],
+        "tuning_seeds": [],
+        "reset_options": [{"theta_dot": v} for v in (-2.0, 0.0, 2.0)],
+    },
 }
 
 AGENT_TABLE_KEYS = ("controller", "label", "model", "config", "training")
+RL_TABLE_KEYS = ("kind", "algo", "label", "policy", "hyperparams", "training")
+PYTHON_TABLE_KEYS = ("kind", "label", "entry_point", "kwargs")
+AGENT_KINDS = ("mpc", "sb3", "python")
 ENV_PRESET_KEYS = ("env_id", "kwargs", "steps", "seeds", "tuning_seeds", "reset_options")
 
 
@@ -134,12 +211,36 @@ def resolve_agent_table(preset: Mapping[str, Any], env_id: str, source: str) -> 
     if "default" not in preset:
         raise ValueError(f"{source}: an agent preset needs a [default] table")
     table = _merge(dict(preset["default"]), preset.get(env_id, {}))
+    kind = agent_kind(table, f"{source} [{env_id}]")
+    if kind == "sb3":
+        _check_keys(table, RL_TABLE_KEYS, f"{source} [{env_id}]")
+        if "algo" not in table:
+            raise ValueError(f"{source} [{env_id}]: missing key 'algo' (one of sac, td3, ppo)")
+        return table
+    if kind == "python":
+        _check_keys(table, PYTHON_TABLE_KEYS, f"{source} [{env_id}]")
+        if "entry_point" not in table:
+            raise ValueError(f"{source} [{env_id}]: missing key 'entry_point' ('module:function')")
+        return table
     _check_keys(table, AGENT_TABLE_KEYS, f"{source} [{env_id}]")
     if "controller" not in table:
         raise ValueError(
             f"{source} [{env_id}]: missing key 'controller' (one of ['mppi', 'smppi'])"
         )
     return table
+
+
+def agent_kind(table: Mapping[str, Any], source: str = "agent preset") -> str:
+    """``"mpc"`` (a ``controller`` key), ``"sb3"`` (``kind = "sb3"`` or an ``algo`` key) or
+    ``"python"`` (``kind = "python"`` with an ``entry_point``)."""
+    kind = table.get("kind")
+    if kind is None:
+        return "sb3" if "algo" in table and "controller" not in table else "mpc"
+    if kind not in AGENT_KINDS:
+        raise ValueError(f"{source}: kind must be one of {list(AGENT_KINDS)}, got {kind!r}")
+    if kind == "mpc":
+        raise ValueError(f"{source}: MPC presets name their 'controller' instead of a kind")
+    return str(kind)
 
 
 @dataclass(frozen=True)
@@ -188,13 +289,13 @@ def load_agent_preset(name_or_path: str, env_id: str) -> tuple[str, dict[str, An
     if folder is not None and (folder / f"{name_or_path}.toml").is_file():
         file = folder / f"{name_or_path}.toml"
         return name_or_path, resolve_agent_table(load_toml(file), env_id, str(file))
-    if name_or_path in BUILTIN_AGENT_PRESETS:
+    builtins = {**BUILTIN_AGENT_PRESETS, **BUILTIN_RL_PRESETS}
+    if name_or_path in builtins:
         return name_or_path, resolve_agent_table(
-            BUILTIN_AGENT_PRESETS[name_or_path], env_id, f"built-in agent {name_or_path!r}"
+            builtins[name_or_path], env_id, f"built-in agent {name_or_path!r}"
         )
     raise ValueError(
-        f"unknown agent preset {name_or_path!r}; "
-        f"valid: {sorted(BUILTIN_AGENT_PRESETS)} or a .toml path"
+        f"unknown agent preset {name_or_path!r}; valid: {sorted(builtins)} or a .toml path"
     )
 
 

@@ -1,6 +1,16 @@
-"""Agents behind one protocol: MPC (MPPI, baselines, SMPPI); more arrive with later envs."""
+"""Agents behind one protocol: MPC (MPPI, baselines, SMPPI) and stable-baselines3 policies."""
 
 from smppi_gym.agents.base import Agent, check_observation
+from smppi_gym.agents.factory import make_agent, make_agent_from_table, make_mpc_agent
 from smppi_gym.agents.mpc import MPCAgent
+from smppi_gym.agents.sb3 import SB3Agent
 
-__all__ = ["Agent", "MPCAgent", "check_observation"]
+__all__ = [
+    "Agent",
+    "MPCAgent",
+    "SB3Agent",
+    "check_observation",
+    "make_agent",
+    "make_agent_from_table",
+    "make_mpc_agent",
+]

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 import torch
 
+from smppi_gym.agents.base import Agent
 from smppi_gym.agents.mpc import MPCAgent
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, config_from_dict
 from smppi_gym.control.controllers import MPPI, SMPPI
@@ -67,3 +69,66 @@ def make_mpc_agent(
             dtype=dtype,
         )
     return MPCAgent(controller, task, learner=learner, name=name)
+
+
+def make_agent_from_table(
+    env_id: str,
+    table: dict[str, Any],
+    *,
+    name: str = "agent",
+    env_kwargs: dict[str, Any] | None = None,
+) -> Agent:
+    """An agent of any kind from a resolved preset table (see :func:`make_agent`)."""
+    from smppi_gym.presets import agent_kind
+
+    kind = agent_kind(table, name)
+    if kind == "mpc":
+        return make_mpc_agent(env_id, table, name=name)
+    if kind == "python":
+        module, _, func = str(table["entry_point"]).partition(":")
+        if not module or not func:
+            raise ValueError(
+                f"{name}: entry_point must be 'module:function', got {table['entry_point']!r}"
+            )
+        factory = getattr(importlib.import_module(module), func)
+        agent = factory(env_id=env_id, name=name, **dict(table.get("kwargs", {})))
+        if not isinstance(agent, Agent):
+            raise ValueError(f"{name}: {table['entry_point']} did not return an Agent")
+        return agent
+    import gymnasium as gym
+
+    from smppi_gym.agents.sb3 import SB3Agent
+
+    if "policy" not in table:
+        raise ValueError(
+            f"{name}: no policy for {env_id}; train one with `smppi-gym train-rl --env {env_id} "
+            f"--algo {table['algo']}` and set policy = '<path>' in the preset's "
+            f'["{env_id}"] table'
+        )
+    probe = gym.make(env_id, **(env_kwargs or {}))
+    try:
+        return SB3Agent.load(
+            table["policy"],
+            observation_space=probe.observation_space,
+            action_space=probe.action_space,
+            name=name,
+        )
+    finally:
+        probe.close()
+
+
+def make_agent(
+    env_id: str,
+    name_or_path: str,
+    *,
+    name: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> Agent:
+    """Any agent from a preset name or ``.toml`` path, dispatching on the preset's kind:
+    a ``controller`` key builds an :class:`MPCAgent`, ``kind = "sb3"`` (or an ``algo`` key) an
+    :class:`~smppi_gym.agents.sb3.SB3Agent` from its ``policy`` file, ``kind = "python"`` calls
+    ``entry_point(env_id=..., name=..., **kwargs)``."""
+    from smppi_gym.presets import load_agent_preset
+
+    preset_name, table = load_agent_preset(name_or_path, env_id)
+    return make_agent_from_table(env_id, table, name=name or preset_name, env_kwargs=env_kwargs)

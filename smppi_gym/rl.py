@@ -1,0 +1,312 @@
+"""Train stable-baselines3 agents on the package's envs (``smppi-gym train-rl``).
+
+The agent preset (``agents/sac.toml``, ...) gives the SB3 constructor's ``hyperparams`` and a
+``training`` table (:class:`TrainingConfig`). Training saves the **policy only**
+(``policy.save``: weights and constructor arguments, no optimizer state) plus a JSON metadata
+file: env id and kwargs, algo, timesteps, seed, hyperparams, the spaces, the evaluation score and
+the training wall time. :meth:`smppi_gym.agents.sb3.SB3Agent.load` reads both.
+
+Evaluation always runs the env as registered (its own episode length and start distribution),
+with the deterministic policy, through :func:`smppi_gym.evaluation.run_episode` — exactly the
+path the comparison runner takes.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from smppi_gym.agents.sb3 import (
+    METADATA_FORMAT,
+    POLICY_CLASSES,
+    SB3Agent,
+    algo_class,
+    metadata_path,
+    space_summary,
+)
+from smppi_gym.control.config import config_from_dict
+from smppi_gym.evaluation import run_episode
+
+EVAL_SEED = 10_000
+FINAL_EVAL_SEED = 20_000
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """How ``train-rl`` trains (the ``training`` table of an SB3 agent preset).
+
+    Attributes:
+        timesteps: environment steps to train for.
+        eval_freq: evaluate every this many steps (0: only at the end).
+        eval_episodes: episodes per periodic evaluation (seeds ``EVAL_SEED + i``).
+        final_eval_episodes: episodes of the final evaluation of the saved policy, on seeds
+            disjoint from the periodic ones (the reported score).
+        episode_steps: a training-only ``TimeLimit`` (None: the env's own); short episodes
+            are more sample-efficient for a pendulum.
+        reset_ranges: training-only reset options drawn uniformly per episode,
+            e.g. ``{"theta": [-pi, pi]}`` (None: the env's own start distribution).
+        n_envs: parallel training envs (a ``DummyVecEnv``; PPO likes 4).
+        normalize_actions: train on actions rescaled to [-1, 1] (SB3's advice); the agent maps
+            them back onto the env's box.
+        keep_best: save the policy of the best periodic evaluation rather than the last one.
+    """
+
+    timesteps: int = 20000
+    eval_freq: int = 2500
+    eval_episodes: int = 3
+    final_eval_episodes: int = 5
+    episode_steps: int | None = None
+    reset_ranges: dict[str, tuple[float, float]] | None = None
+    n_envs: int = 1
+    normalize_actions: bool = True
+    keep_best: bool = True
+
+
+class RandomResetOptions(gym.Wrapper):
+    """Reset with options drawn uniformly from ``ranges`` (``{"name": (low, high)}``)."""
+
+    def __init__(self, env: gym.Env, ranges: dict[str, tuple[float, float]]) -> None:
+        super().__init__(env)
+        self.ranges = {k: (float(v[0]), float(v[1])) for k, v in ranges.items()}
+        self._rng = np.random.default_rng()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        drawn = {k: float(self._rng.uniform(lo, hi)) for k, (lo, hi) in self.ranges.items()}
+        return self.env.reset(seed=seed, options={**drawn, **(options or {})})
+
+
+@dataclass
+class TrainResult:
+    policy_path: Path
+    metadata: dict[str, Any]
+    agent: SB3Agent = field(repr=False)
+
+
+def make_training_env(
+    env_id: str, env_kwargs: dict[str, Any], cfg: TrainingConfig, seed: int
+) -> gym.Env:
+    """The env as training sees it: optional TimeLimit, random resets, [-1, 1] actions."""
+    from stable_baselines3.common.monitor import Monitor
+
+    kwargs = dict(env_kwargs)
+    if cfg.episode_steps is not None:
+        kwargs["max_episode_steps"] = int(cfg.episode_steps)
+    env = gym.make(env_id, **kwargs)
+    if cfg.reset_ranges:
+        env = RandomResetOptions(env, dict(cfg.reset_ranges))
+    if cfg.normalize_actions:
+        env = gym.wrappers.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+    env = Monitor(env)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    return env
+
+
+def evaluate_agent(
+    agent: SB3Agent,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    seed: int,
+    max_steps: int | None = None,
+) -> dict[str, Any]:
+    """Mean and std of the episode return on the env as registered, seeds ``seed + i``."""
+    env = gym.make(env_id, **env_kwargs)
+    returns = []
+    try:
+        for i in range(episodes):
+            rec = run_episode(env, agent, seed=seed + i, max_steps=max_steps)
+            returns.append(-float(rec.costs.sum()))
+    finally:
+        env.close()
+    return {
+        "mean_reward": float(np.mean(returns)),
+        "std_reward": float(np.std(returns)),
+        "returns": returns,
+        "seeds": [seed + i for i in range(episodes)],
+    }
+
+
+def _build_hyperparams(hp: dict[str, Any], action_dim: int) -> dict[str, Any]:
+    hp = copy.deepcopy(hp)
+    std = hp.pop("action_noise_std", None)
+    if std is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        hp["action_noise"] = NormalActionNoise(
+            np.zeros(action_dim), float(std) * np.ones(action_dim)
+        )
+    return hp
+
+
+def train(
+    env_id: str,
+    algo: str,
+    *,
+    hyperparams: dict[str, Any] | None = None,
+    training: TrainingConfig | dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    seed: int = 0,
+    out: str | Path = "runs/rl/policy.pt",
+    progress: bool = True,
+    verbose: bool = True,
+) -> TrainResult:
+    """Train ``algo`` on ``env_id`` and write ``out`` (policy) and ``out`` with ``.json``."""
+    import torch
+
+    cfg = (
+        training
+        if isinstance(training, TrainingConfig)
+        else config_from_dict(TrainingConfig, dict(training or {}), source="training")
+    )
+    if cfg.timesteps <= 0:
+        raise ValueError(f"training.timesteps must be positive, got {cfg.timesteps}")
+    env_kwargs = dict(env_kwargs or {})
+    out = Path(out)
+    if out.suffix != ".pt":
+        out = out.with_suffix(".pt")
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    probe = gym.make(env_id, **env_kwargs)
+    env_obs_space, env_act_space = probe.observation_space, probe.action_space
+    probe.close()
+    if not isinstance(env_act_space, spaces.Box):
+        raise ValueError(f"{env_id}: SB3 agents need a Box action space, got {env_act_space}")
+    vec = DummyVecEnv(
+        [partial(make_training_env, env_id, env_kwargs, cfg, seed + i) for i in range(cfg.n_envs)]
+    )
+    cls = algo_class(algo)
+    hp = _build_hyperparams(dict(hyperparams or {}), int(np.prod(env_act_space.shape)))
+    policy_name = hp.pop("policy", "MlpPolicy")
+    model = cls(policy_name, vec, seed=seed, verbose=0, device="cpu", **hp)
+    agent = SB3Agent.from_model(model, env_action_space=env_act_space, name=f"{algo}")
+    history: list[dict[str, Any]] = []
+    best: dict[str, Any] = {"score": -np.inf, "state": None, "step": 0}
+
+    def evaluate_now(step: int) -> None:
+        ev = evaluate_agent(agent, env_id, env_kwargs, cfg.eval_episodes, EVAL_SEED)
+        history.append({"timesteps": step, **{k: ev[k] for k in ("mean_reward", "std_reward")}})
+        if ev["mean_reward"] > best["score"]:
+            best.update(
+                score=ev["mean_reward"],
+                state=copy.deepcopy(model.policy.state_dict()),
+                step=step,
+            )
+        if verbose:
+            print(
+                f"eval @ {step:>7d} steps: return {ev['mean_reward']:9.1f} ± "
+                f"{ev['std_reward']:.1f} (best {best['score']:.1f} @ {best['step']})",
+                flush=True,
+            )
+
+    class _Eval(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.last = 0
+
+        def _on_step(self) -> bool:
+            if cfg.eval_freq > 0 and self.num_timesteps - self.last >= cfg.eval_freq:
+                self.last = self.num_timesteps
+                evaluate_now(self.num_timesteps)
+                model.policy.set_training_mode(True)
+            return True
+
+    start = time.perf_counter()
+    model.learn(total_timesteps=cfg.timesteps, callback=_Eval(), progress_bar=progress)
+    wall = time.perf_counter() - start
+    evaluate_now(int(model.num_timesteps))
+    if cfg.keep_best and best["state"] is not None:
+        model.policy.load_state_dict(best["state"])
+    final = evaluate_agent(agent, env_id, env_kwargs, cfg.final_eval_episodes, FINAL_EVAL_SEED)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    model.policy.save(str(tmp))
+    os.replace(tmp, out)
+    import stable_baselines3
+
+    metadata: dict[str, Any] = {
+        "format": METADATA_FORMAT,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "algo": algo,
+        "policy_class": POLICY_CLASSES[algo],
+        "timesteps": int(model.num_timesteps),
+        "seed": seed,
+        "hyperparams": {k: v for k, v in (hyperparams or {}).items()},
+        "training": asdict(cfg),
+        "normalize_actions": cfg.normalize_actions,
+        "observation_space": space_summary(env_obs_space),
+        "action_space": space_summary(env_act_space),
+        "eval": {
+            "mean_reward": final["mean_reward"],
+            "std_reward": final["std_reward"],
+            "returns": final["returns"],
+            "seeds": final["seeds"],
+            "note": "env as registered, deterministic policy, seeds disjoint from selection",
+        },
+        "selected_at_timesteps": best["step"] if cfg.keep_best else int(model.num_timesteps),
+        "eval_history": history,
+        "train_wall_time_s": wall,
+        "versions": {
+            "stable_baselines3": stable_baselines3.__version__,
+            "torch": torch.__version__,
+            "gymnasium": gym.__version__,
+        },
+    }
+    meta_file = metadata_path(out)
+    tmp_meta = meta_file.with_name(meta_file.name + ".tmp")
+    tmp_meta.write_text(json.dumps(metadata, indent=2) + "\n")
+    os.replace(tmp_meta, meta_file)
+    vec.close()
+    loaded = SB3Agent.load(
+        out, observation_space=env_obs_space, action_space=env_act_space, name=algo
+    )
+    return TrainResult(policy_path=out, metadata=metadata, agent=loaded)
+
+
+def train_from_preset(
+    env_id: str,
+    preset: str,
+    *,
+    timesteps: int | None = None,
+    seed: int = 0,
+    out: str | Path | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """``train`` with an agent preset's ``algo``, ``hyperparams`` and ``training`` tables."""
+    from smppi_gym.presets import agent_kind, load_agent_preset
+
+    name, table = load_agent_preset(preset, env_id)
+    if agent_kind(table, name) != "sb3":
+        raise ValueError(f"agent preset {name!r} is not an SB3 agent (kind = 'sb3', algo = ...)")
+    training = dict(table.get("training", {}))
+    if timesteps is not None:
+        training["timesteps"] = int(timesteps)
+    if out is None:
+        out = Path("runs/rl") / f"{env_id.split('/')[-1].lower()}_{table['algo']}_s{seed}.pt"
+    return train(
+        env_id,
+        str(table["algo"]),
+        hyperparams=dict(table.get("hyperparams", {})),
+        training=training,
+        env_kwargs=env_kwargs,
+        seed=seed,
+        out=out,
+        progress=progress,
+    )

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from smppi_gym.models.vehicle_data import (
+    collect,
+    collect_validation,
+    load_segments,
+    plant_hash,
+    save_segments,
+)
+from smppi_gym.models.vehicle_training import (
+    held_out_segments,
+    load_default_vehicle_model,
+    one_step_errors,
+    rollout_errors,
+    split_windows,
+)
+
+SMALL = {
+    "mu_values": [0.6],
+    "manoeuvres": [("zigzag", "cw"), ("sliding", "open")],
+    "duration": 20.0,
+}
+
+
+def test_collection_is_deterministic_for_a_seed_and_differs_across_seeds():
+    a = collect(seed=3, progress=False, **SMALL)
+    b = collect(seed=3, progress=False, **SMALL)
+    c = collect(seed=4, progress=False, **SMALL)
+    assert [s.meta for s in a] == [s.meta for s in b]
+    for sa, sb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(sa.states, sb.states)
+        np.testing.assert_array_equal(sa.actions, sb.actions)
+    assert not np.array_equal(a[-1].actions, c[-1].actions)
+    assert {s.meta["manoeuvre"] for s in a} == {"zigzag", "sliding"}
+    assert sum(len(s.actions) for s in a) == 2 * 200
+
+
+def test_manoeuvres_cover_what_the_paper_asks():
+    segs = collect(mu_values=[0.8], duration=60.0, progress=False)
+    by = {(s.meta["manoeuvre"], s.meta["direction"]): s for s in segs}
+    zig, fast, slide = by[("zigzag", "ccw")], by[("highspeed", "cw")], by[("sliding", "open")]
+    kmh = 3.6
+    assert 18 < zig.states[100:, 0].mean() * kmh < 26  # 20-25 km/h
+    assert fast.states[:, 0].max() * kmh > 38  # holds ~40 km/h where it can
+    assert np.abs(slide.states[:, 1]).max() > np.abs(fast.states[:, 1]).max()  # it slides
+
+
+def test_save_load_round_trip_and_corrupt_file(tmp_path):
+    segs = collect(progress=False, **SMALL)
+    path = save_segments(tmp_path / "d.npz", segs, plant_hash=plant_hash(), seed=0)
+    loaded, meta = load_segments(path)
+    assert meta["plant_hash"] == plant_hash()
+    for a, b in zip(segs, loaded, strict=True):
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.poses, b.poses)
+        assert a.meta == b.meta
+    (tmp_path / "bad.npz").write_bytes(b"junk")
+    with pytest.raises(ValueError, match=r"bad\.npz"):
+        load_segments(tmp_path / "bad.npz")
+
+
+def test_split_is_chronological_per_segment():
+    segs = collect(progress=False, **SMALL)
+    (train_x, _), (test_x, _) = split_windows(segs, history=2)
+    assert len(train_x) + len(test_x) == sum(len(s.actions) - 1 for s in segs)
+    tails = held_out_segments(segs)
+    assert all(
+        len(t.actions) == len(s.actions) - int(0.7 * len(s.actions))
+        for t, s in zip(tails, segs, strict=True)
+    )
+
+
+def test_shipped_model_beats_constant_velocity_on_validation_by_a_wide_margin():
+    net, meta = load_default_vehicle_model(plant=plant_hash())
+    validation = collect_validation(duration=40.0)
+    ours = one_step_errors(net, validation, meta.history)
+    base = one_step_errors(None, validation, meta.history)
+    for name in ("v_x", "v_y", "r"):
+        assert ours[name]["rms"] < 0.5 * base[name]["rms"], (name, ours[name], base[name])
+    roll = rollout_errors(net, validation, meta.history)
+    roll_base = rollout_errors(None, validation, meta.history)
+    for name in ("v_x", "v_y", "r"):
+        assert roll[name]["rms"] < 0.5 * roll_base[name]["rms"], name
