@@ -31,6 +31,10 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         seeds = args.seeds or list(preset.seeds)
         steps, models = args.steps, args.models
     start = time.perf_counter()
+    if args.replot:
+        study.write_outputs(study.load_study(out), out)
+        print((out / "table.md").read_text())
+        return 0
     if args.tune:
         study.tune(preset, methods, out, args.workers, steps)
         print((out / "tuning.json").read_text())
@@ -178,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--tune", action="store_true", help="run the tuning grid on the tuning seeds")
     p.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
+    p.add_argument(
+        "--replot", action="store_true", help="redraw table.md and figures from a finished --out"
+    )
     p.set_defaults(func=_pendulum_study)
 
     t = sub.add_parser(

@@ -92,6 +92,10 @@ def test_cli_smoke_run_writes_outputs(tmp_path, capsys):
     lines = (tmp_path / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 2 * 7
     assert "| MPPI |" in capsys.readouterr().out
+    table = (tmp_path / "table.md").read_text()
+    (tmp_path / "table.md").unlink()
+    assert main(["pendulum-study", "--replot", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "table.md").read_text() == table
 
 
 def test_cli_reports_bad_preset_as_error(tmp_path, capsys):

@@ -9,6 +9,7 @@ on the applied torque, normalised by the torque range (4 N m).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
 import json
 import multiprocessing as mp
@@ -270,17 +271,25 @@ def markdown_table(results: Sequence[EpisodeResult], model: str) -> str:
 
 
 def plot_costs(
-    results: Sequence[tuple[EpisodeResult, np.ndarray, np.ndarray]], model: str, path: Path
+    results: Sequence[tuple[EpisodeResult, np.ndarray, np.ndarray]],
+    model: str,
+    path: Path,
+    methods: Sequence[str] | None = None,
 ) -> None:
-    """The paper's figure: mean state cost per 20-step iteration, log y clamped at 0.01; one panel
-    per initial velocity plus the average over all, one line per method (mean over seeds)."""
+    """The paper's figure: the state cost averaged over each 20-step iteration, log y clamped at
+    0.01; one panel per initial velocity plus one over all runs, one line per method.
+
+    With several seeds the line is the median over runs and the band spans the best and the
+    worst run, so a single stuck run shows as a band rather than shifting a mean.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rows = [(r, c) for r, c, _ in results if r.model == model]
-    methods = list(dict.fromkeys(r.method for r, _ in rows))
+    present = {r.method for r, _ in rows}
+    methods = [m for m in (methods or dict.fromkeys(r.method for r, _ in rows)) if m in present]
     labels = {r.method: r.label for r, _ in rows}
     velocities = sorted({r.theta_dot0 for r, _ in rows})
     fig, axes = plt.subplots(2, 4, figsize=(16, 7), sharey=True)
@@ -293,20 +302,68 @@ def plot_costs(
                 if r.method == m and (v is None or r.theta_dot0 == v)
             ]
             length = min(len(c) for c in curves)
-            mean = np.mean([c[:length] for c in curves], axis=0)
-            ax.plot(np.arange(length), np.maximum(mean, 0.01), label=labels[m], lw=1.4)
+            stack = np.maximum(np.array([c[:length] for c in curves]), 0.01)
+            x = np.arange(length)
+            (line,) = ax.plot(x, np.median(stack, axis=0), label=labels[m], lw=1.4)
+            if len(curves) > 1:
+                ax.fill_between(x, stack.min(0), stack.max(0), color=line.get_color(), alpha=0.12)
         ax.set_yscale("log")
         ax.set_ylim(0.008, 30)
-        ax.set_title("all initial velocities" if v is None else f"theta_dot0 = {v:+.0f} rad/s")
+        ax.set_title("all runs" if v is None else f"theta_dot0 = {v:+.0f} rad/s")
         ax.set_xlabel(f"iteration ({ITERATION_STEPS} steps)")
         ax.grid(alpha=0.3)
     for ax in axes[:, 0]:
-        ax.set_ylabel("mean state cost")
+        ax.set_ylabel("state cost per iteration")
     axes.flat[-1].legend(fontsize=8, loc="upper right")
-    fig.suptitle(f"Pendulum swing-up, {model} model: state cost per iteration (clamped at 0.01)")
+    fig.suptitle(
+        f"Pendulum swing-up, {model} model: median over runs, band = best to worst run "
+        "(clamped at 0.01)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def load_study(out_dir: Path) -> list[tuple[EpisodeResult, np.ndarray, np.ndarray]]:
+    """Read back ``episodes.csv`` and ``costs.npz`` of a finished study (to redraw its outputs)."""
+    types = {f.name: f.type for f in dataclasses.fields(EpisodeResult)}
+    with (out_dir / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    arrays = np.load(out_dir / "costs.npz")
+    out = []
+    for row in rows:
+        values: dict[str, Any] = {}
+        for key, text in row.items():
+            kind = types[key]
+            values[key] = (
+                text == "True"
+                if kind == "bool"
+                else (int(text) if kind == "int" else float(text) if kind == "float" else text)
+            )
+        r = EpisodeResult(**values)
+        key = f"{r.model}/{r.method}/seed{r.seed}/v{r.theta_dot0:+.0f}"
+        out.append((r, arrays[f"{key}/costs"], arrays[f"{key}/actions"]))
+    return out
+
+
+def write_outputs(
+    out: Sequence[tuple[EpisodeResult, np.ndarray, np.ndarray]], out_dir: Path
+) -> None:
+    """``table.md`` and the figures: the five required methods, then the SMPPI variants."""
+    results = [r for r, _, _ in out]
+    models = list(dict.fromkeys(r.model for r in results))
+    md = []
+    for model in models:
+        md.append(f"### {model} model\n\n" + markdown_table(results, model) + "\n")
+        plot_costs(out, model, out_dir / f"pendulum_costs_{model}.png", REQUIRED_METHODS)
+        if any(r.method in EXTRA_METHODS for r in results if r.model == model):
+            plot_costs(
+                out,
+                model,
+                out_dir / f"pendulum_costs_{model}_smppi_variants.png",
+                ("smppi", *EXTRA_METHODS),
+            )
+    (out_dir / "table.md").write_text("\n".join(md))
 
 
 def _per_iteration(costs: np.ndarray) -> np.ndarray:
@@ -336,9 +393,5 @@ def run_study(
         key = f"{r.model}/{r.method}/seed{r.seed}/v{r.theta_dot0:+.0f}"
         arrays[f"{key}/costs"], arrays[f"{key}/actions"] = costs, actions
     np.savez_compressed(out_dir / "costs.npz", **arrays)  # type: ignore[arg-type]
-    md = []
-    for model in models:
-        md.append(f"### {model} model\n\n" + markdown_table(results, model) + "\n")
-        plot_costs(out, model, out_dir / f"pendulum_costs_{model}.png")
-    (out_dir / "table.md").write_text("\n".join(md))
+    write_outputs(out, out_dir)
     return results
