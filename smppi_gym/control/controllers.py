@@ -260,6 +260,13 @@ class _Sampler:
         self.sigma = self._tensor(sigma)
         self.sigma_inv = self._tensor(np.linalg.inv(sigma))
         self.noise_chol_t = self._tensor(np.linalg.cholesky(sigma).T)
+        # A diagonal Sigma scales each action's noise by its std: one multiply, no matmul.
+        is_diagonal = np.count_nonzero(sigma - np.diag(np.diag(sigma))) == 0
+        self.noise_std = self._tensor(np.sqrt(np.diag(sigma))) if is_diagonal else None
+        # Per-call (K, T, m) buffers, reused so that no large temporary is allocated (and
+        # page-faulted) on every command; nothing that outlives a call refers to them.
+        self._noise = torch.empty((self.K, self.T, self.m), device=self.device, dtype=dtype)
+        self._eps = torch.empty_like(self._noise)
         self.action_low = self._tensor(_as_vector("action_low", cfg.action_low, m))
         self.action_high = self._tensor(_as_vector("action_high", cfg.action_high, m))
         gamma = cfg.temperature if cfg.control_cost_weight is None else cfg.control_cost_weight
@@ -287,11 +294,29 @@ class _Sampler:
         return x
 
     def _sample_noise(self) -> torch.Tensor:
-        """``(K, T, m)`` Gaussian noise with covariance Sigma from the controller's generator."""
-        z = torch.randn(
-            (self.K, self.T, self.m), generator=self.generator, device=self.device, dtype=self.dtype
-        )
-        return z @ self.noise_chol_t
+        """``(K, T, m)`` Gaussian noise with covariance Sigma from the controller's generator.
+
+        Returned in the controller's reused buffer: valid until the next call.
+        """
+        z = torch.randn((self.K, self.T, self.m), generator=self.generator, out=self._noise)
+        if self.noise_std is not None:
+            return z.mul_(self.noise_std)
+        return z.copy_(z @ self.noise_chol_t)
+
+    def _perturb(
+        self, mean: torch.Tensor, centre: torch.Tensor, low: torch.Tensor, high: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Clamped samples around ``mean`` ``(T, m)`` (the last ``num_zero_mean`` around
+        ``centre`` ``(m,)``) and their noise relative to ``mean``, both ``(K, T, m)``, computed
+        in place in the reused buffers."""
+        samples = self._sample_noise()
+        split = self.K - self.num_zero_mean
+        samples[:split].add_(mean)
+        if self.num_zero_mean:
+            samples[split:].add_(centre)
+        samples.clamp_(low, high)
+        eps = torch.sub(samples, mean, out=self._eps)
+        return samples, eps
 
     def _rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """State cost ``(K,)`` of the action sequences ``(K, T, m)`` from ``state`` ``(n,)``."""
@@ -452,13 +477,7 @@ class MPPI(_Sampler):
         ``shift=False`` keeps the plan in place, for extra optimisation iterations at one state.
         """
         x0 = self._validate_state(state)
-        noise = self._sample_noise()
-        mean = self.U.expand(self.K, -1, -1)
-        if self.num_zero_mean:
-            centre = self.prior_mean.expand(self.num_zero_mean, self.T, self.m)
-            mean = torch.cat((mean[: self.K - self.num_zero_mean], centre), dim=0)
-        samples = torch.clamp(mean + noise, self.action_low, self.action_high)
-        eps = samples - self.U
+        samples, eps = self._perturb(self.U, self.prior_mean, self.action_low, self.action_high)
         costs = (
             self._rollout(x0, samples)
             + self._control_cost(self.U - self.prior_mean, eps)
@@ -526,6 +545,7 @@ class SMPPI(_Sampler):
         self.derivative_high = self._tensor(
             _as_vector("derivative_high", cfg.derivative_high, self.m)
         )
+        self.zero_derivative = torch.zeros(self.m, device=self.device, dtype=dtype)
         init = 0.0 if cfg.initial_action is None else cfg.initial_action
         self.initial_action = torch.clamp(
             self._tensor(_as_vector("initial_action", init, self.m)),
@@ -558,15 +578,9 @@ class SMPPI(_Sampler):
         """Plan from ``state`` ``(n,)`` and return the first action ``(m,)``; shifts U and A
         unless ``shift=False`` (extra optimisation iterations at one state)."""
         x0 = self._validate_state(state)
-        noise = self._sample_noise()
-        mean = self.U.expand(self.K, -1, -1)
-        if self.num_zero_mean:
-            mean = torch.cat(
-                (mean[: self.K - self.num_zero_mean], torch.zeros_like(mean[: self.num_zero_mean])),
-                dim=0,
-            )
-        derivs = torch.clamp(mean + noise, self.derivative_low, self.derivative_high)
-        eps = derivs - self.U
+        derivs, eps = self._perturb(
+            self.U, self.zero_derivative, self.derivative_low, self.derivative_high
+        )
         actions = self._integrate(derivs)
         costs = (
             self._rollout(x0, actions)
