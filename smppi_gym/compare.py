@@ -39,14 +39,15 @@ from typing import Any
 import numpy as np
 
 from smppi_gym.metrics import amplitude_spectrum, plan_change, smoothness_summary
-from smppi_gym.presets import EnvPreset, load_agent_preset, load_env_preset
+from smppi_gym.presets import EnvPreset, load_agent_preset, load_env_preset, merge_env_kwargs
 
 DEFAULT_ENV_PRESET = "pendulum_compare"
 DEFAULT_AGENTS = ("mppi", "smppi", "sac")
 EPISODE_FORMAT = "smppi_gym.compare-episode/1"
 
 Scorer = Callable[[dict[str, Any]], dict[str, float]]
-"""``scorer(episode) -> {column: value}``; ``episode`` holds ``costs``, ``actions``, ``states``."""
+"""``scorer(episode) -> {column: value}``; ``episode`` holds ``costs``, ``actions``, ``states``
+and, for envs with an ``episode_summary()`` method (the kart), its result as ``env_summary``."""
 EPISODE_SCORERS: dict[str, Scorer] = {}
 FigureHook = Callable[[Sequence[dict[str, Any]], Path], list[Path]]
 EXTRA_FIGURES: dict[str, FigureHook] = {}
@@ -60,6 +61,50 @@ def _pendulum_scores(episode: dict[str, Any]) -> dict[str, float]:
 
 
 EPISODE_SCORERS["smppi_gym/PendulumSwingUp-v0"] = _pendulum_scores
+
+KART_ID = "smppi_gym/KartTrack-v0"
+KART_CORNERS = tuple(range(1, 7))
+
+
+def _nan_if_none(value: Any) -> float:
+    return float("nan") if value is None else float(value)
+
+
+def _kart_scores(episode: dict[str, Any]) -> dict[str, float]:
+    """Laps, mean lap time, resets, mean traversal time of C1..C6 (NaN: none completed), the
+    slowest completed corner's minimum speed and the max |slip angle|, from the env's
+    :meth:`~smppi_gym.envs.kart.env.KartTrackEnv.episode_summary` (``episode["env_summary"]``,
+    its corner keys as strings after the JSON round trip)."""
+    summary = episode.get("env_summary")
+    if not summary:
+        raise ValueError("a KartTrack episode needs the env's episode summary ('env_summary')")
+    corners = {str(k): v for k, v in summary["corner_times"].items()}
+    scores = {
+        "laps": float(summary["laps"]),
+        "lap_time_mean_s": _nan_if_none(summary["mean_lap_time"]),
+        "resets": float(summary["resets"]),
+    }
+    for c in KART_CORNERS:
+        scores[f"C{c}_s"] = _nan_if_none(corners.get(str(c)))
+    scores["min_speed_mps"] = _nan_if_none(summary["min_speed"])
+    scores["max_slip_deg"] = float(np.degrees(summary["max_slip"]))
+    return scores
+
+
+EPISODE_SCORERS[KART_ID] = _kart_scores
+
+TableColumn = tuple[str, str, int]
+"""``(header, score column, digits)`` of an env's extra columns in :func:`markdown_table`."""
+TABLE_COLUMNS: dict[str, list[TableColumn]] = {
+    KART_ID: [
+        ("laps", "laps", 1),
+        ("lap time s", "lap_time_mean_s", 2),
+        ("resets", "resets", 1),
+        *[(f"C{c} s", f"C{c}_s", 2) for c in KART_CORNERS],
+        ("min corner speed m/s", "min_speed_mps", 2),
+        ("max slip deg", "max_slip_deg", 1),
+    ],
+}
 
 
 @dataclass(frozen=True)
@@ -104,7 +149,12 @@ def make_specs(
     steps: int | None = None,
     seeds: Sequence[int] | None = None,
 ) -> list[EpisodeSpec]:
-    """Every agent x seed x reset option of ``preset``, in that order."""
+    """Every agent x seed x reset option of ``preset``, in that order.
+
+    Each spec's ``env_kwargs`` are the preset's ``kwargs`` plus the agent preset's own
+    ``env_kwargs`` (its interface to the env, e.g. an RL policy's observation mode and action
+    normalisation); a key both set differently raises ``ValueError`` (see
+    :func:`smppi_gym.presets.merge_env_kwargs`)."""
     specs = []
     names_seen: set[str] = set()
     for agent in agents:
@@ -115,6 +165,12 @@ def make_specs(
         fingerprint = hashlib.sha256(
             json.dumps(table, sort_keys=True, default=str).encode()
         ).hexdigest()[:16]
+        env_kwargs = merge_env_kwargs(
+            preset.kwargs,
+            table.get("env_kwargs", {}),
+            agent=name,
+            source=f"env preset {preset.name!r}",
+        )
         for seed in seeds or preset.seeds:
             for i, opt in enumerate(preset.reset_options):
                 specs.append(
@@ -124,7 +180,7 @@ def make_specs(
                         agent_name=name,
                         label=str(table.get("label", name)),
                         env_id=preset.env_id,
-                        env_kwargs=dict(preset.kwargs),
+                        env_kwargs=env_kwargs,
                         seed=int(seed),
                         option_index=i,
                         options=dict(opt),
@@ -179,6 +235,8 @@ def run_spec(spec: EpisodeSpec) -> dict[str, Any]:
         high = np.asarray(getattr(space, "high", np.nan), dtype=np.float64).reshape(-1)
         action_range = high - low
         sample_rate = env_sample_rate(env)
+        summary_fn = getattr(env.unwrapped, "episode_summary", None)
+        env_summary = summary_fn() if callable(summary_fn) else None
     finally:
         env.close()
     rng = action_range if np.all(np.isfinite(action_range) & (action_range > 0)) else None
@@ -199,6 +257,8 @@ def run_spec(spec: EpisodeSpec) -> dict[str, Any]:
         "action_range": action_range.tolist(),
         "metrics": metrics,
     }
+    if env_summary is not None:
+        episode["env_summary"] = json.loads(json.dumps(env_summary, default=float))
     scorer = EPISODE_SCORERS.get(spec.env_id)
     episode["scores"] = scorer(episode) if scorer is not None else {}
     return episode
@@ -486,9 +546,11 @@ def markdown_table(episodes: Sequence[dict[str, Any]]) -> str:
     for ep in episodes:
         by_agent.setdefault(ep["spec"]["agent_name"], []).append(ep)
     has_success = all("success" in ep["scores"] for ep in episodes)
+    extra = TABLE_COLUMNS.get(episodes[0]["spec"]["env_id"], [])
     header = ["agent", "episodes"]
     if has_success:
         header += ["success", "steps to success"]
+    header += [h for h, _, _ in extra]
     header += [
         "total cost",
         "final cost / step",
@@ -508,6 +570,10 @@ def markdown_table(episodes: Sequence[dict[str, Any]]) -> str:
                 f"{len(ok)}/{len(rows)}",
                 f"{np.mean(ok):.0f} ± {np.std(ok):.0f}" if ok else "-",
             ]
+        for _, key, digits in extra:
+            vals = np.array([r.get(key, np.nan) for r in rows], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            cells.append(f"{vals.mean():.{digits}f}" if len(vals) else "N/A")
         total = np.array([r["total_cost"] for r in rows])
         final = np.array([r["final_mean_cost"] for r in rows])
 
@@ -675,6 +741,78 @@ def plot_figures(episodes: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     if hook is not None:
         paths += hook(episodes, out)
     return paths
+
+
+def _kart_figures(episodes: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    """``kart_trajectories.png``: each agent's path over the track (first seed and reset option,
+    broken at off-track resets); ``kart_corners.png``: per corner, each agent's mean traversal
+    time over its episodes (no bar where the corner was never completed)."""
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import smppi_gym  # noqa: F401  (registers the env)
+    from smppi_gym.envs.kart.env import plot_trajectories
+
+    spec0 = episodes[0]["spec"]
+    env = gym.make(spec0["env_id"], **spec0["env_kwargs"])
+    course, friction = env.unwrapped.course, env.unwrapped.friction  # type: ignore[attr-defined]
+    env.close()
+    agents = list(dict.fromkeys(ep["spec"]["agent_name"] for ep in episodes))
+    labels = {ep["spec"]["agent_name"]: ep["spec"]["label"] for ep in episodes}
+    first = min((ep["spec"]["seed"], ep["spec"]["option_index"]) for ep in episodes)
+    paths: dict[str, np.ndarray] = {}
+    for ep in episodes:
+        s = ep["spec"]
+        if (s["seed"], s["option_index"]) != first or ep.get("states") is None:
+            continue
+        xy = np.asarray(ep["states"], dtype=float)[:, :2]
+        jump = np.flatnonzero(np.hypot(*np.diff(xy, axis=0).T) > 10.0) + 1  # resets
+        xy = np.insert(xy, jump, np.nan, axis=0)
+        laps = ep["scores"].get("laps", float("nan"))
+        resets = ep["scores"].get("resets", float("nan"))
+        paths[f"{labels[s['agent_name']]} ({laps:.0f} laps, {resets:.0f} resets)"] = xy
+    written = []
+    fig, ax = plt.subplots(figsize=(8, 8), layout="constrained")
+    mappable = plot_trajectories(ax, course, paths, friction)
+    if mappable is not None:
+        fig.colorbar(mappable, ax=ax, label=f"road friction μ ({friction.name})", shrink=0.6)
+    ax.set_title(
+        f"{spec0['env_id']}: seed {first[0]}, option {first[1]} (× = last position)", fontsize=10
+    )
+    written.append(out / "kart_trajectories.png")
+    fig.savefig(written[-1], dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3.8), layout="constrained")
+    width = 0.8 / max(len(agents), 1)
+    x = np.arange(len(KART_CORNERS))
+    for i, a in enumerate(agents):
+        mine = [ep for ep in episodes if ep["spec"]["agent_name"] == a]
+        means = []
+        for c in KART_CORNERS:
+            vals = np.array([ep["scores"].get(f"C{c}_s", np.nan) for ep in mine], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            means.append(vals.mean() if len(vals) else np.nan)
+        pos = x + (i - (len(agents) - 1) / 2) * width
+        ax.bar(pos, np.nan_to_num(np.asarray(means), nan=0.0), width, label=labels[a])
+        for p, m in zip(pos, means, strict=True):
+            if not np.isfinite(m):
+                ax.text(p, 0.1, "N/A", ha="center", va="bottom", rotation=90, fontsize=7)
+    ax.set_xticks(x, [f"C{c}" for c in KART_CORNERS])
+    ax.set_ylabel("mean traversal time (s)")
+    ax.set_title("corner traversal times (N/A: never completed)", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    written.append(out / "kart_corners.png")
+    fig.savefig(written[-1], dpi=100)
+    plt.close(fig)
+    return written
+
+
+EXTRA_FIGURES[KART_ID] = _kart_figures
 
 
 # --------------------------------------------------------------------------------------------

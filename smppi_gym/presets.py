@@ -4,6 +4,11 @@ An agent preset holds tables keyed by env id plus a ``default`` table; the table
 the ``default`` table updated by the env's own (sub-tables merged key by key). An env preset names
 an env id, its kwargs, the episodes (seeds and reset options) and the step budget.
 
+An agent table may carry ``env_kwargs``: its interface to the env (an RL policy's observation mode
+and action normalisation, e.g. the kart's ``observation = "track"``). The env an agent runs on is
+built with the env preset's ``kwargs`` plus these (:func:`merge_env_kwargs`); a key set by both
+with different values raises ``ValueError``, so an agent never silently runs another scenario.
+
 Run from a checkout, the CLI reads the repository's ``envs/`` and ``agents/`` folders; installed
 from a wheel, where they are absent, it falls back to :data:`BUILTIN_AGENT_PRESETS` and
 :data:`BUILTIN_ENV_PRESETS`, which hold the same values (a test keeps the two in step).
@@ -25,6 +30,7 @@ else:  # pragma: no cover - exercised on 3.10 only
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 PENDULUM_ID = "smppi_gym/PendulumSwingUp-v0"
+KART_ID = "smppi_gym/KartTrack-v0"
 
 # The authors' pendulum settings: K = 1000, T = 15, lambda = 10, gamma = 0.1, Sigma = 1, 1 % of
 # samples around zero. SMPPI's per-step values (Sigma = 1, derivative bound 8, no dt) are
@@ -105,6 +111,27 @@ _PENDULUM_RL_TRAINING: dict[str, Any] = {
     "episode_steps": 200,
     "reset_ranges": {"theta": [-3.141592653589793, 3.141592653589793], "theta_dot": [-1.0, 1.0]},
 }
+# KartTrack SAC: track-relative observation, normalised actions (the agent's env_kwargs); trained
+# on 1000-step episodes from a random s and speed that end on leaving the track (training only).
+_SAC_KART: dict[str, Any] = {
+    "policy": "kart_track_sac",
+    "env_kwargs": {"scenario": "validation", "observation": "track", "normalize_actions": True},
+    "hyperparams": {
+        "learning_rate": 1e-3,
+        "learning_starts": 1000,
+        "buffer_size": 100000,
+        "policy_kwargs": {"net_arch": [128, 128]},
+    },
+    "training": {
+        "timesteps": 50000,
+        "eval_freq": 5000,
+        "eval_episodes": 1,
+        "final_eval_episodes": 1,
+        "episode_steps": 1000,
+        "reset_ranges": {"s": [0.0, 1016.0], "speed": [0.0, 8.0], "lateral": [-1.0, 1.0]},
+        "env_kwargs": {"off_track": "terminate"},
+    },
+}
 BUILTIN_RL_PRESETS: dict[str, dict[str, Any]] = {
     "sac": {
         "default": _SAC_DEFAULT,
@@ -112,6 +139,7 @@ BUILTIN_RL_PRESETS: dict[str, dict[str, Any]] = {
             "policy": "pendulum_swingup_sac",
             "training": dict(_PENDULUM_RL_TRAINING, timesteps=20000),
         },
+        KART_ID: _SAC_KART,
     },
     "td3": {
         "default": {
@@ -153,6 +181,27 @@ BUILTIN_RL_PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
+# KartTrack agents (``kind = "reference_driver"``): the reference driver of
+# :mod:`smppi_gym.agents.reference_driver`, friction-aware or blind, at 40 km/h.
+BUILTIN_KART_PRESETS: dict[str, dict[str, Any]] = {
+    "reference_driver": {
+        "default": {
+            "kind": "reference_driver",
+            "label": "reference driver",
+            "friction_aware": True,
+            "v_max": 40.0 / 3.6,
+        }
+    },
+    "reference_driver_blind": {
+        "default": {
+            "kind": "reference_driver",
+            "label": "reference driver (blind)",
+            "friction_aware": False,
+            "v_max": 40.0 / 3.6,
+        }
+    },
+}
+
 BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
     "pendulum_swingup": {
         "env_id": PENDULUM_ID,
@@ -171,12 +220,31 @@ BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
         "tuning_seeds": [],
         "reset_options": [{"theta_dot": v} for v in (-2.0, 0.0, 2.0)],
     },
+    # KartTrack, validation friction, 3 laps, the paper's off-track rule, 5000 steps.
+    "kart_validation": {
+        "env_id": KART_ID,
+        "kwargs": {"scenario": "validation", "n_laps": 3},
+        "steps": 5000,
+        "seeds": [0],
+        "tuning_seeds": [],
+        "reset_options": [{}],
+    },
+    # A tiny KartTrack run for tests: 150 steps, truncated before a lap.
+    "kart_tiny": {
+        "env_id": KART_ID,
+        "kwargs": {"scenario": "validation", "n_laps": 1},
+        "steps": 150,
+        "seeds": [0],
+        "tuning_seeds": [],
+        "reset_options": [{}],
+    },
 }
 
 AGENT_TABLE_KEYS = ("controller", "label", "model", "config", "training")
-RL_TABLE_KEYS = ("kind", "algo", "label", "policy", "hyperparams", "training")
-PYTHON_TABLE_KEYS = ("kind", "label", "entry_point", "kwargs")
-AGENT_KINDS = ("mpc", "sb3", "python")
+RL_TABLE_KEYS = ("kind", "algo", "label", "policy", "hyperparams", "training", "env_kwargs")
+PYTHON_TABLE_KEYS = ("kind", "label", "entry_point", "kwargs", "env_kwargs")
+REFERENCE_DRIVER_TABLE_KEYS = ("kind", "label", "friction_aware", "v_max", "kwargs", "env_kwargs")
+AGENT_KINDS = ("mpc", "sb3", "python", "reference_driver")
 ENV_PRESET_KEYS = ("env_id", "kwargs", "steps", "seeds", "tuning_seeds", "reset_options")
 
 
@@ -217,6 +285,9 @@ def resolve_agent_table(preset: Mapping[str, Any], env_id: str, source: str) -> 
         if "algo" not in table:
             raise ValueError(f"{source} [{env_id}]: missing key 'algo' (one of sac, td3, ppo)")
         return table
+    if kind == "reference_driver":
+        _check_keys(table, REFERENCE_DRIVER_TABLE_KEYS, f"{source} [{env_id}]")
+        return table
     if kind == "python":
         _check_keys(table, PYTHON_TABLE_KEYS, f"{source} [{env_id}]")
         if "entry_point" not in table:
@@ -231,8 +302,9 @@ def resolve_agent_table(preset: Mapping[str, Any], env_id: str, source: str) -> 
 
 
 def agent_kind(table: Mapping[str, Any], source: str = "agent preset") -> str:
-    """``"mpc"`` (a ``controller`` key), ``"sb3"`` (``kind = "sb3"`` or an ``algo`` key) or
-    ``"python"`` (``kind = "python"`` with an ``entry_point``)."""
+    """``"mpc"`` (a ``controller`` key), ``"sb3"`` (``kind = "sb3"`` or an ``algo`` key),
+    ``"python"`` (``kind = "python"`` with an ``entry_point``) or ``"reference_driver"`` (the
+    KartTrack driver of :mod:`smppi_gym.agents.reference_driver`)."""
     kind = table.get("kind")
     if kind is None:
         return "sb3" if "algo" in table and "controller" not in table else "mpc"
@@ -241,6 +313,32 @@ def agent_kind(table: Mapping[str, Any], source: str = "agent preset") -> str:
     if kind == "mpc":
         raise ValueError(f"{source}: MPC presets name their 'controller' instead of a kind")
     return str(kind)
+
+
+def merge_env_kwargs(
+    env_kwargs: Mapping[str, Any],
+    agent_env_kwargs: Mapping[str, Any],
+    *,
+    agent: str = "agent",
+    source: str = "env preset",
+) -> dict[str, Any]:
+    """The kwargs an agent's env is built with: the env preset's ``kwargs`` plus the agent
+    preset's ``env_kwargs`` (its interface to the env, e.g. the kart's ``observation = "track"``
+    and ``normalize_actions = true`` for an RL policy).
+
+    The two are combined key by key; a key set by both must have the same value, otherwise this
+    raises ``ValueError`` naming the key, the agent and both values (an agent never silently
+    drives another env than the preset's).
+    """
+    out = dict(env_kwargs)
+    for key, value in agent_env_kwargs.items():
+        if key in out and out[key] != value:
+            raise ValueError(
+                f"agent {agent!r} needs env kwarg {key}={value!r} but {source} sets "
+                f"{key}={out[key]!r}; make them agree (or drop one)"
+            )
+        out[key] = copy.deepcopy(value)
+    return out
 
 
 @dataclass(frozen=True)
@@ -289,7 +387,7 @@ def load_agent_preset(name_or_path: str, env_id: str) -> tuple[str, dict[str, An
     if folder is not None and (folder / f"{name_or_path}.toml").is_file():
         file = folder / f"{name_or_path}.toml"
         return name_or_path, resolve_agent_table(load_toml(file), env_id, str(file))
-    builtins = {**BUILTIN_AGENT_PRESETS, **BUILTIN_RL_PRESETS}
+    builtins = {**BUILTIN_AGENT_PRESETS, **BUILTIN_RL_PRESETS, **BUILTIN_KART_PRESETS}
     if name_or_path in builtins:
         return name_or_path, resolve_agent_table(
             builtins[name_or_path], env_id, f"built-in agent {name_or_path!r}"

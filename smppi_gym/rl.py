@@ -59,6 +59,10 @@ class TrainingConfig:
         normalize_actions: train on actions rescaled to [-1, 1] (SB3's advice); the agent maps
             them back onto the env's box.
         keep_best: save the policy of the best periodic evaluation rather than the last one.
+        env_kwargs: training-only env kwargs laid over the evaluation env's (e.g. the kart's
+            ``off_track = "terminate"``, so that leaving the track ends the training episode);
+            they may not change the observation or action space. Evaluation and the saved
+            metadata's ``env_kwargs`` use the env without them.
     """
 
     timesteps: int = 20000
@@ -70,6 +74,7 @@ class TrainingConfig:
     n_envs: int = 1
     normalize_actions: bool = True
     keep_best: bool = True
+    env_kwargs: dict[str, Any] | None = None
 
 
 class RandomResetOptions(gym.Wrapper):
@@ -102,7 +107,7 @@ def make_training_env(
     """The env as training sees it: optional TimeLimit, random resets, [-1, 1] actions."""
     from stable_baselines3.common.monitor import Monitor
 
-    kwargs = dict(env_kwargs)
+    kwargs = {**env_kwargs, **(cfg.env_kwargs or {})}
     if cfg.episode_steps is not None:
         kwargs["max_episode_steps"] = int(cfg.episode_steps)
     env = gym.make(env_id, **kwargs)
@@ -185,6 +190,18 @@ def train(
     probe = gym.make(env_id, **env_kwargs)
     env_obs_space, env_act_space = probe.observation_space, probe.action_space
     probe.close()
+    if cfg.env_kwargs:
+        train_probe = gym.make(env_id, **{**env_kwargs, **cfg.env_kwargs})
+        same = (
+            train_probe.observation_space == env_obs_space
+            and train_probe.action_space == env_act_space
+        )
+        train_probe.close()
+        if not same:
+            raise ValueError(
+                f"training.env_kwargs {cfg.env_kwargs} change the observation or action space "
+                f"of {env_id}; put observation and action settings in the agent's env_kwargs"
+            )
     if not isinstance(env_act_space, spaces.Box):
         raise ValueError(f"{env_id}: SB3 agents need a Box action space, got {env_act_space}")
     vec = DummyVecEnv(
@@ -289,12 +306,17 @@ def train_from_preset(
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
 ) -> TrainResult:
-    """``train`` with an agent preset's ``algo``, ``hyperparams`` and ``training`` tables."""
-    from smppi_gym.presets import agent_kind, load_agent_preset
+    """``train`` with an agent preset's ``algo``, ``hyperparams``, ``training`` and
+    ``env_kwargs`` tables; ``env_kwargs`` given here are merged with the preset's (a key set by
+    both must agree, see :func:`smppi_gym.presets.merge_env_kwargs`)."""
+    from smppi_gym.presets import agent_kind, load_agent_preset, merge_env_kwargs
 
     name, table = load_agent_preset(preset, env_id)
     if agent_kind(table, name) != "sb3":
         raise ValueError(f"agent preset {name!r} is not an SB3 agent (kind = 'sb3', algo = ...)")
+    env_kwargs = merge_env_kwargs(
+        env_kwargs or {}, table.get("env_kwargs", {}), agent=name, source="train_from_preset"
+    )
     training = dict(table.get("training", {}))
     if timesteps is not None:
         training["timesteps"] = int(timesteps)

@@ -71,6 +71,48 @@ def make_mpc_agent(
     return MPCAgent(controller, task, learner=learner, name=name)
 
 
+def make_reference_driver(
+    env_id: str,
+    table: dict[str, Any],
+    *,
+    name: str = "reference_driver",
+    env_kwargs: dict[str, Any] | None = None,
+) -> Agent:
+    """The KartTrack :class:`~smppi_gym.agents.reference_driver.ReferenceDriver` from a table
+    with ``kind = "reference_driver"``, ``friction_aware`` (default true), ``v_max`` (m/s,
+    default 40 km/h) and optional ``kwargs`` (its other constructor arguments). It drives the
+    track and friction of the env built from ``env_kwargs``, which must keep the ``paper``
+    observation and physical actions."""
+    import gymnasium as gym
+
+    from smppi_gym.agents.reference_driver import ReferenceDriver
+    from smppi_gym.envs.kart.env import KartTrackEnv
+
+    kwargs = dict(env_kwargs or {})
+    if kwargs.get("observation", "paper") != "paper" or kwargs.get("normalize_actions", False):
+        raise ValueError(
+            f"{name}: the reference driver needs observation='paper' and physical actions "
+            f"(normalize_actions=False); the env kwargs are {kwargs}"
+        )
+    probe = gym.make(env_id, **kwargs)
+    try:
+        base = probe.unwrapped
+        if not isinstance(base, KartTrackEnv):
+            raise ValueError(f"{name}: the reference driver drives KartTrack envs, not {env_id}")
+        driver = ReferenceDriver(
+            base.course,
+            base.friction,
+            friction_aware=bool(table.get("friction_aware", True)),
+            v_max=float(table.get("v_max", 40.0 / 3.6)),
+            params=base.params,
+            **dict(table.get("kwargs", {})),
+        )
+    finally:
+        probe.close()
+    driver.name = name
+    return driver
+
+
 def make_agent_from_table(
     env_id: str,
     table: dict[str, Any],
@@ -84,6 +126,8 @@ def make_agent_from_table(
     kind = agent_kind(table, name)
     if kind == "mpc":
         return make_mpc_agent(env_id, table, name=name)
+    if kind == "reference_driver":
+        return make_reference_driver(env_id, table, name=name, env_kwargs=env_kwargs)
     if kind == "python":
         module, _, func = str(table["entry_point"]).partition(":")
         if not module or not func:
@@ -112,6 +156,7 @@ def make_agent_from_table(
             observation_space=probe.observation_space,
             action_space=probe.action_space,
             name=name,
+            env_kwargs=env_kwargs or {},
         )
     finally:
         probe.close()
@@ -127,8 +172,31 @@ def make_agent(
     """Any agent from a preset name or ``.toml`` path, dispatching on the preset's kind:
     a ``controller`` key builds an :class:`MPCAgent`, ``kind = "sb3"`` (or an ``algo`` key) an
     :class:`~smppi_gym.agents.sb3.SB3Agent` from its ``policy`` file, ``kind = "python"`` calls
-    ``entry_point(env_id=..., name=..., **kwargs)``."""
-    from smppi_gym.presets import load_agent_preset
+    ``entry_point(env_id=..., name=..., **kwargs)``, ``kind = "reference_driver"`` builds the
+    KartTrack reference driver.
+
+    ``env_kwargs`` are the env's; the preset's own ``env_kwargs`` (its interface, e.g. an RL
+    policy's observation mode) are merged in by :func:`smppi_gym.presets.merge_env_kwargs`,
+    which raises ``ValueError`` on a key both set differently. Build the env the agent acts in
+    with :func:`agent_env_kwargs`."""
+    from smppi_gym.presets import load_agent_preset, merge_env_kwargs
 
     preset_name, table = load_agent_preset(name_or_path, env_id)
-    return make_agent_from_table(env_id, table, name=name or preset_name, env_kwargs=env_kwargs)
+    label = name or preset_name
+    merged = merge_env_kwargs(
+        env_kwargs or {}, table.get("env_kwargs", {}), agent=label, source="env_kwargs"
+    )
+    return make_agent_from_table(env_id, table, name=label, env_kwargs=merged)
+
+
+def agent_env_kwargs(
+    env_id: str, name_or_path: str, env_kwargs: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The kwargs of the env the agent preset ``name_or_path`` acts in: ``env_kwargs`` plus the
+    preset's ``env_kwargs`` (see :func:`smppi_gym.presets.merge_env_kwargs`)."""
+    from smppi_gym.presets import load_agent_preset, merge_env_kwargs
+
+    preset_name, table = load_agent_preset(name_or_path, env_id)
+    return merge_env_kwargs(
+        env_kwargs or {}, table.get("env_kwargs", {}), agent=preset_name, source="env_kwargs"
+    )

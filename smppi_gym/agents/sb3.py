@@ -9,6 +9,12 @@ Action units: a policy trained with ``normalize_actions`` (the default of ``trai
 actions in [-1, 1] and the agent maps them linearly onto the env's box (the same map as
 gymnasium's ``RescaleAction`` used in training). Observations go to the policy unchanged, as in
 training (no observation wrapper is used).
+
+Env interface: an env's own observation mode and action normalisation (the kart's
+``observation="track"``, ``normalize_actions=True``) are env kwargs, recorded in the metadata's
+``env_kwargs``; :attr:`SB3Agent.env_kwargs` gives them back so the env is built as in training,
+and ``SB3Agent.load(..., env_kwargs=...)`` raises ``ValueError`` where a key both set differs.
+The spaces check (``observation_space``, ``action_space``) catches any interface change too.
 """
 
 from __future__ import annotations
@@ -163,12 +169,15 @@ class SB3Agent:
         action_space: spaces.Space | None = None,
         name: str | None = None,
         device: str = "cpu",
+        env_kwargs: Mapping[str, Any] | None = None,
     ) -> SB3Agent:
         """Load a policy file (or a full SB3 model zip) and its metadata JSON.
 
         ``observation_space`` and ``action_space`` are the env's; when given, a policy trained
         on other spaces raises ``ValueError`` naming the file and the mismatch. A missing file
         raises ``FileNotFoundError``; an unreadable one ``ValueError``; both name the file.
+        ``env_kwargs``, the kwargs the env was built with: a key also in the metadata's
+        ``env_kwargs`` (the training env's) with another value raises ``ValueError``.
         """
         path = resolve_policy_path(path)
         if not path.is_file():
@@ -180,6 +189,19 @@ class SB3Agent:
                 meta = json.loads(meta_file.read_text())
             except json.JSONDecodeError as err:
                 raise ValueError(f"{meta_file}: invalid policy metadata JSON: {err}") from err
+        if env_kwargs is not None:
+            trained_kwargs = dict(meta.get("env_kwargs") or {})
+            differ = {
+                k: (trained_kwargs[k], env_kwargs[k])
+                for k in sorted(set(trained_kwargs) & set(env_kwargs))
+                if trained_kwargs[k] != env_kwargs[k]
+            }
+            if differ:
+                text = ", ".join(f"{k}: trained {a!r}, env {b!r}" for k, (a, b) in differ.items())
+                raise ValueError(
+                    f"{path}: env kwargs differ from the training env's ({text}); build the env "
+                    f"with the policy's env_kwargs {trained_kwargs}"
+                )
         policy = _load_policy(path, meta, device)
         trained_obs = space_summary(policy.observation_space)
         if observation_space is not None and not _same_box(
@@ -216,6 +238,13 @@ class SB3Agent:
             name=name or path.stem,
             metadata=meta | {"path": str(path)},
         )
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The kwargs of the env the policy was trained and evaluated on (from its metadata;
+        empty without one): build the env with them, e.g. ``gym.make(env_id, **agent.env_kwargs)``,
+        so the observation mode and action normalisation are those of training."""
+        return dict(self.metadata.get("env_kwargs") or {})
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to clear: the policy is feed-forward and deterministic."""
