@@ -101,7 +101,8 @@ from ``self.np_random``.
 
 ``gymnasium.make("smppi_gym/KartTrack-v0", scenario="validation", mu=None, corner_mu=None,
 base_mu=None, direction="ccw", observation="paper", normalize_actions=False, n_laps=5,
-off_track="reset", open_area=False, render_mode=None, params=VehicleParams(), start_noise=0.0)``
+off_track="reset", open_area=False, render_mode=None, render_backend="auto", params=VehicleParams(),
+start_noise=0.0)``
 
 - ``scenario``, ``mu``, ``corner_mu``, ``base_mu``: the friction, by
   :func:`~smppi_gym.envs.kart.track.friction_profile` (``ValueError`` naming the valid choices).
@@ -110,6 +111,13 @@ off_track="reset", open_area=False, render_mode=None, params=VehicleParams(), st
   one friction ``mu`` (default 1.0), for sliding manoeuvres; s = X, lateral = Y, nothing is
   off the track and laps are 1016 m of progress along +X.
 - The road friction used over a step is the one under the car at the step's start (exact zones).
+- ``render_mode="rgb_array"`` (``"human"`` through gymnasium's wrapper): the whole track shaded
+  by mu, the car and its recent path (400 steps), 600 px on the longer side.
+  ``render_backend``: ``"highway"`` draws with highway-env's lane and vehicle graphics on pygame
+  (:mod:`~smppi_gym.envs.kart.render_highway`, the ``bench`` extra, imported at the first
+  ``render`` only), ``"numpy"`` with a cached matplotlib background and numpy, ``"auto"`` (default)
+  the first when highway-env and pygame are installed, else the second. Both give frames of the
+  same size and layout (world +y up); ``env.render_backend`` says which is used.
 
 ## Version history
 
@@ -118,7 +126,9 @@ off_track="reset", open_area=False, render_mode=None, params=VehicleParams(), st
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import warnings
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -157,6 +167,7 @@ HINT_WINDOW = 50.0
 """Half width (m) of the s window the projection searches around the last step's s."""
 OBSERVATION_MODES = ("paper", "track", "full")
 OFF_TRACK_MODES = ("reset", "terminate")
+RENDER_BACKENDS = ("auto", "highway", "numpy")
 RESET_OPTIONS = ("s", "lateral", "heading", "speed", "state")
 POSITION_MARGIN = 20.0
 """m beyond the track edges that the observation bounds on positions allow."""
@@ -637,11 +648,13 @@ class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         off_track: Literal["reset", "terminate"] = "reset",
         open_area: bool = False,
         render_mode: str | None = None,
+        render_backend: Literal["auto", "highway", "numpy"] = "auto",
         params: VehicleParams | None = None,
         start_noise: float = 0.0,
     ) -> None:
         check_choice("observation", observation, OBSERVATION_MODES)
         check_choice("off_track", off_track, OFF_TRACK_MODES)
+        check_choice("render_backend", render_backend, RENDER_BACKENDS)
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])
         if not (isinstance(n_laps, int | np.integer) and n_laps >= 1):
@@ -659,6 +672,8 @@ class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         self.off_track_mode = off_track
         self.open_area = bool(open_area)
         self.render_mode = render_mode
+        self._render_request = render_backend
+        self.render_backend = resolve_render_backend(render_backend, render_mode is not None)
         self.start_noise = float(start_noise)
         self.dt = self.params.control_dt
         self.action_space = action_space(self.params, self.normalize_actions)
@@ -671,7 +686,7 @@ class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         self._lookahead = np.array(LOOKAHEAD)
         self._features = np.zeros(2 * len(LOOKAHEAD))
         self._path: deque[tuple[float, float]] = deque(maxlen=400)
-        self._renderer: _Renderer | None = None
+        self._renderer: Any = None
         self._start = (0.0, 0.0, 0.0, 0.0)
         self._reset_run(start_state(self.course, self.params))
 
@@ -931,15 +946,77 @@ class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
-            self._renderer = _Renderer(self.course, self.friction)
+            self._renderer = make_renderer(self._render_request, self.course, self.friction)
+            self.render_backend = self._renderer.backend
         return self._renderer.frame(self.state, self._path, self.params)
 
 
 # --------------------------------------------------------------------------------------------
-# Rendering: a matplotlib (Agg) background drawn once, the car and path rasterised in numpy.
+# Rendering. Two backends of the same frame: highway-env's road and vehicle graphics on pygame
+# (render_highway, imported lazily) or a matplotlib (Agg) background drawn once with the car and
+# path rasterised in numpy (the fallback without highway-env).
 # --------------------------------------------------------------------------------------------
 
+
+def _importable(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def resolve_render_backend(backend: str, rendering: bool = True) -> str:
+    """``"highway"`` or ``"numpy"`` for the ``render_backend`` argument, without importing.
+
+    ``"auto"`` is ``"highway"`` when highway-env and pygame can be found, else ``"numpy"``.
+    ``"highway"`` when they cannot be found raises ``ImportError`` if ``rendering``.
+    """
+    check_choice("render_backend", backend, RENDER_BACKENDS)
+    found = _importable("highway_env") and _importable("pygame")
+    if backend == "auto":
+        return "highway" if found else "numpy"
+    if backend == "highway" and rendering and not found:
+        raise ImportError(
+            "render_backend='highway' needs highway-env and pygame "
+            "(pip install 'smppi-gym[bench]'); use render_backend='numpy' or 'auto'"
+        )
+    return backend
+
+
+def make_renderer(backend: str, course: Course, friction: FrictionProfile, size: int = 600) -> Any:
+    """A renderer with ``frame(state, path, params) -> (H, W, 3) uint8`` and ``backend``.
+
+    ``backend`` is a ``render_backend`` argument (``"auto"`` resolved by
+    :func:`resolve_render_backend`). ``"highway"`` imports
+    :mod:`smppi_gym.envs.kart.render_highway` (pygame, highway-env) here, not before; if that
+    import fails under ``"auto"`` the numpy renderer is used, with a warning.
+    """
+    if resolve_render_backend(backend) == "highway":
+        try:
+            from smppi_gym.envs.kart.render_highway import HighwayRenderer
+        except ImportError as exc:
+            if backend == "highway":
+                raise
+            warnings.warn(
+                f"highway-env rendering unavailable ({exc}); using the numpy renderer",
+                stacklevel=3,
+            )
+        else:
+            return HighwayRenderer(course, friction, size)
+    return _Renderer(course, friction, size)
+
+
 _BACKGROUNDS: dict[tuple[str, str, tuple[float, ...], float], tuple[np.ndarray, FloatArray]] = {}
+
+
+def frame_extent(track: Track, size: int) -> tuple[float, float, float, float, float]:
+    """World window ``(x_lo, x_hi, y_lo, y_hi)`` (m) of a whole-track frame whose longer side is
+    ``size`` px, and its scale (px/m); both render backends use it, so their frames match."""
+    xs, ys, _, _ = track.centerline(np.linspace(0.0, track.length, 2000))
+    pad = track.half_width + 18.0  # room for the corner labels
+    x_lo, x_hi = float(xs.min()) - pad, float(xs.max()) + pad
+    y_lo, y_hi = float(ys.min()) - pad, float(ys.max()) + pad
+    return x_lo, x_hi, y_lo, y_hi, size / max(x_hi - x_lo, y_hi - y_lo)
 
 
 def _track_background(
@@ -953,10 +1030,7 @@ def _track_background(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    xs, ys, _, _ = track.centerline(np.linspace(0.0, track.length, 2000))
-    pad = track.half_width + 18.0  # room for the corner labels
-    x_lo, x_hi, y_lo, y_hi = xs.min() - pad, xs.max() + pad, ys.min() - pad, ys.max() + pad
-    scale = size / max(x_hi - x_lo, y_hi - y_lo)
+    x_lo, x_hi, y_lo, y_hi, scale = frame_extent(track, size)
     w, h = round((x_hi - x_lo) * scale), round((y_hi - y_lo) * scale)
     fig = Figure(figsize=(w / 100, h / 100), dpi=100)
     canvas = FigureCanvasAgg(fig)
@@ -982,7 +1056,10 @@ def _track_background(
 
 
 class _Renderer:
-    """Frames of the whole track (or, on the open area, a 120 m window round the car)."""
+    """Frames of the whole track (or, on the open area, a 120 m window round the car): the
+    numpy backend."""
+
+    backend = "numpy"
 
     def __init__(self, course: Course, friction: FrictionProfile, size: int = 600) -> None:
         self.course = course
