@@ -453,3 +453,22 @@ def test_compiled_rollout_with_cat_dynamics_and_terminal_cost():
     for _ in range(3):
         x = torch.tensor([1.0, -0.5])
         torch.testing.assert_close(compiled.command(x), eager.command(x), rtol=1e-4, atol=1e-5)
+
+
+def test_per_dimension_clamp_matches_tensor_clamp():
+    from smppi_gym.control.controllers import _clamp_per_dim_
+
+    values = torch.randn(50, 7, 3) * 5
+    low = torch.tensor([-1.0, -np.inf, -2.0])
+    high = torch.tensor([1.0, 3.0, np.inf])
+    expected = torch.clamp(values, low, high)
+    _clamp_per_dim_(values, low, high)
+    assert torch.equal(values, expected)
+    shared = torch.randn(20, 4, 2) * 5
+    expected = torch.clamp(shared, torch.tensor([-2.0, -2.0]), torch.tensor([2.0, 2.0]))
+    _clamp_per_dim_(shared, torch.tensor([-2.0, -2.0]), torch.tensor([2.0, 2.0]))
+    assert torch.equal(shared, expected)
+    free = torch.randn(5, 2)
+    before = free.clone()
+    _clamp_per_dim_(free, torch.full((2,), -np.inf), torch.full((2,), np.inf))
+    assert torch.equal(free, before)

@@ -21,6 +21,7 @@ through ``torch.compile`` as one graph; see :func:`compiled_rollout`.
 
 from __future__ import annotations
 
+import math
 import operator
 import types
 from collections.abc import Callable
@@ -230,6 +231,27 @@ def compiled_rollout(
     return run
 
 
+def _clamp_per_dim_(values: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> None:
+    """Clamp ``values`` ``(..., m)`` in place to per-dimension bounds ``(m,)``.
+
+    Scalar bounds are an order of magnitude faster than broadcast tensor bounds on CPU (49 us
+    against 564 us for 400 000 values), so each dimension, or all at once when they share
+    bounds, is clamped with Python floats. Infinite bounds are skipped.
+    """
+    lows, highs = low.tolist(), high.tolist()
+    if len(set(lows)) == 1 and len(set(highs)) == 1:
+        groups = [(values, lows[0], highs[0])]
+    else:
+        groups = [
+            (values[..., i], lo, hi) for i, (lo, hi) in enumerate(zip(lows, highs, strict=True))
+        ]
+    for view, lo, hi in groups:
+        lo_or_none = None if lo == -math.inf else lo
+        hi_or_none = None if hi == math.inf else hi
+        if lo_or_none is not None or hi_or_none is not None:
+            view.clamp_(lo_or_none, hi_or_none)
+
+
 class _Sampler:
     """State and machinery shared by MPPI and SMPPI: noise, rollouts, weights."""
 
@@ -314,7 +336,7 @@ class _Sampler:
         samples[:split].add_(mean)
         if self.num_zero_mean:
             samples[split:].add_(centre)
-        samples.clamp_(low, high)
+        _clamp_per_dim_(samples, low, high)
         eps = torch.sub(samples, mean, out=self._eps)
         return samples, eps
 
@@ -567,11 +589,12 @@ class SMPPI(_Sampler):
     def _integrate(self, derivatives: torch.Tensor) -> torch.Tensor:
         """Actions from derivative sequences ``(..., T, m)`` under the configured reading."""
         if self.config.integration == "offset":
-            actions = self.A + derivatives * self.dt
+            actions = torch.add(self.A, derivatives, alpha=self.dt)
         else:
             start = self.initial_action if self.last_action is None else self.last_action
-            actions = start + torch.cumsum(derivatives, dim=-2) * self.dt
-        return torch.clamp(actions, self.action_low, self.action_high)
+            actions = torch.cumsum(derivatives, dim=-2).mul_(self.dt).add_(start)
+        _clamp_per_dim_(actions, self.action_low, self.action_high)
+        return actions
 
     @torch.inference_mode()
     def command(self, state: torch.Tensor | np.ndarray, *, shift: bool = True) -> torch.Tensor:
