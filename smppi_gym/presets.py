@@ -62,35 +62,103 @@ _SMPPI_PENDULUM: dict[str, Any] = {
 }
 
 
-def _agent(controller: str, label: str, config: dict[str, Any]) -> dict[str, Any]:
+# KartTrack (paper section V-C): K = 10000, T = 40 (4 s at 10 Hz), lambda = 15, MPPI Sigma =
+# diag(4.0, 3.0) on [steering-wheel angle rad, desired speed m/s], SMPPI Sigma = diag(0.7, 0.4)
+# on the derivatives and omega = diag(0.8, 0.8) are the paper's. Ours: the action bounds (the
+# env's action box, VehicleParams.action_low/high: steering +-8 rad, v_des 0..speed_command_max
+# = 30 m/s; the factory checks them against the env), gamma = 0 (tied to lambda it pulled
+# MPPI's desired speed to zero on a prototype), the prior mean / initial action [0, v_ref]
+# (v_ref = 40 km/h), 1 % zero-mean samples (the authors' pendulum practice), the SMPPI reading:
+# Sigma per control step (the authors' code has no dt), i.e. diag(0.7, 0.4) / 0.1^2 = diag(70,
+# 40) per s^2 at dt = 0.1, integrated cumulatively (the offset reading explored too little on
+# the prototype), derivative bounds of about 3.5 sigma ([30, 20] per s: 3 rad and 2 m/s per
+# step), and omega [0.8, 0.8] for MPPI + action cost (the paper gives that method no kart value).
+KART_V_REF = 40.0 / 3.6
+_KART_ACTION_BOUNDS: dict[str, Any] = {"action_low": [-8.0, 0.0], "action_high": [8.0, 30.0]}
+_MPPI_KART: dict[str, Any] = {
+    "num_samples": 10000,
+    "horizon": 40,
+    "temperature": 15.0,
+    "noise_sigma": [4.0, 3.0],
+    **_KART_ACTION_BOUNDS,
+    "control_cost_weight": 0.0,
+    "prior_mean": [0.0, KART_V_REF],
+    "zero_mean_fraction": 0.01,
+}
+_SMPPI_KART: dict[str, Any] = {
+    "num_samples": 10000,
+    "horizon": 40,
+    "temperature": 15.0,
+    "noise_sigma": [70.0, 40.0],
+    "derivative_low": [-30.0, -20.0],
+    "derivative_high": [30.0, 20.0],
+    **_KART_ACTION_BOUNDS,
+    "dt": 0.1,
+    "control_cost_weight": 0.0,
+    "omega": [0.8, 0.8],
+    "integration": "cumulative",
+    "zero_mean_fraction": 0.01,
+    "initial_action": [0.0, KART_V_REF],
+}
+
+
+def _agent(
+    controller: str, label: str, config: dict[str, Any], kart: dict[str, Any]
+) -> dict[str, Any]:
     return {
         "default": {
             "controller": controller,
             "label": label,
             "model": "online_mlp",
             "config": config,
-        }
+        },
+        KART_ID: {"model": "learned", "config": kart},
     }
 
 
 BUILTIN_AGENT_PRESETS: dict[str, dict[str, Any]] = {
-    "mppi": _agent("mppi", "MPPI", dict(_MPPI_PENDULUM, update_law="plain")),
+    "mppi": _agent(
+        "mppi",
+        "MPPI",
+        dict(_MPPI_PENDULUM, update_law="plain"),
+        dict(_MPPI_KART, update_law="plain"),
+    ),
     "mppi_action_cost": _agent(
-        "mppi", "MPPI + action cost", dict(_MPPI_PENDULUM, action_diff_weight=1.0)
+        "mppi",
+        "MPPI + action cost",
+        dict(_MPPI_PENDULUM, action_diff_weight=1.0),
+        dict(_MPPI_KART, action_diff_weight=[0.8, 0.8]),
     ),
     "mppi_sgf_noise": _agent(
-        "mppi", "MPPI + SGF(eps)", dict(_MPPI_PENDULUM, update_law="sgf_noise")
+        "mppi",
+        "MPPI + SGF(eps)",
+        dict(_MPPI_PENDULUM, update_law="sgf_noise"),
+        dict(_MPPI_KART, update_law="sgf_noise"),
     ),
     "mppi_sgf_control": _agent(
-        "mppi", "MPPI + SGF(U)", dict(_MPPI_PENDULUM, update_law="sgf_control")
+        "mppi",
+        "MPPI + SGF(U)",
+        dict(_MPPI_PENDULUM, update_law="sgf_control"),
+        dict(_MPPI_KART, update_law="sgf_control"),
     ),
-    "smppi": _agent("smppi", "SMPPI", dict(_SMPPI_PENDULUM)),
-    "smppi_no_omega": _agent("smppi", "SMPPI w/o Omega", dict(_SMPPI_PENDULUM, omega=0.0)),
+    "smppi": _agent("smppi", "SMPPI", dict(_SMPPI_PENDULUM), dict(_SMPPI_KART)),
+    "smppi_no_omega": _agent(
+        "smppi",
+        "SMPPI w/o Omega",
+        dict(_SMPPI_PENDULUM, omega=0.0),
+        dict(_SMPPI_KART, omega=[0.0, 0.0]),
+    ),
     "smppi_offset": _agent(
-        "smppi", "SMPPI (offset reading)", dict(_SMPPI_PENDULUM, integration="offset")
+        "smppi",
+        "SMPPI (offset reading)",
+        dict(_SMPPI_PENDULUM, integration="offset"),
+        dict(_SMPPI_KART, integration="offset"),
     ),
     "smppi_last_action": _agent(
-        "smppi", "SMPPI + a_{-1} in Omega", dict(_SMPPI_PENDULUM, include_last_action=True)
+        "smppi",
+        "SMPPI + a_{-1} in Omega",
+        dict(_SMPPI_PENDULUM, include_last_action=True),
+        dict(_SMPPI_KART, include_last_action=True),
     ),
 }
 
@@ -229,6 +297,16 @@ BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
         "tuning_seeds": [],
         "reset_options": [{}],
     },
+    # A short KartTrack run for the MPC agents: 1 lap, 1100 steps (110 s; the reference driver
+    # laps in ~99 s), validation friction.
+    "kart_mpc_short": {
+        "env_id": KART_ID,
+        "kwargs": {"scenario": "validation", "n_laps": 1},
+        "steps": 1100,
+        "seeds": [0],
+        "tuning_seeds": [],
+        "reset_options": [{}],
+    },
     # A tiny KartTrack run for tests: 150 steps, truncated before a lap.
     "kart_tiny": {
         "env_id": KART_ID,
@@ -240,7 +318,7 @@ BUILTIN_ENV_PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-AGENT_TABLE_KEYS = ("controller", "label", "model", "config", "training")
+AGENT_TABLE_KEYS = ("controller", "label", "model", "config", "training", "cost", "env_kwargs")
 RL_TABLE_KEYS = ("kind", "algo", "label", "policy", "hyperparams", "training", "env_kwargs")
 PYTHON_TABLE_KEYS = ("kind", "label", "entry_point", "kwargs", "env_kwargs")
 REFERENCE_DRIVER_TABLE_KEYS = ("kind", "label", "friction_aware", "v_max", "kwargs", "env_kwargs")

@@ -100,7 +100,7 @@ def test_kart_agent_toml_files_match_the_builtin_fallback(name):
     assert from_file == resolve_agent_table(builtin, KART_ID, name)
 
 
-@pytest.mark.parametrize("name", ["kart_validation", "kart_tiny"])
+@pytest.mark.parametrize("name", ["kart_validation", "kart_tiny", "kart_mpc_short"])
 def test_kart_env_presets_are_built_in(name):
     assert name in BUILTIN_ENV_PRESETS
     assert load_env_preset(str(ROOT / "envs" / f"{name}.toml")).__dict__ | {"name": name} == (

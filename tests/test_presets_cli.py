@@ -18,9 +18,9 @@ from smppi_gym.presets import (
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.parametrize("env_id", ["smppi_gym/PendulumSwingUp-v0", "smppi_gym/KartTrack-v0"])
 @pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
-def test_agent_toml_files_match_the_builtin_fallback(name):
-    env_id = "smppi_gym/PendulumSwingUp-v0"
+def test_agent_toml_files_match_the_builtin_fallback(name, env_id):
     from_file = resolve_agent_table(load_toml(ROOT / "agents" / f"{name}.toml"), env_id, name)
     builtin = resolve_agent_table(BUILTIN_AGENT_PRESETS[name], env_id, name)
     assert from_file == builtin

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+import numpy as np
 import torch
 
 from smppi_gym.agents.base import Agent
@@ -16,6 +17,9 @@ from smppi_gym.models.pendulum_mlp import OnlineTrainer, OnlineTrainingConfig
 
 MODELS = ("online_mlp", "analytic")
 CONTROLLERS = ("mppi", "smppi")
+KART_MODELS = ("learned", "oracle")
+KART_MODEL_OBSERVATION = {"learned": "paper", "oracle": "full"}
+"""The KartTrack observation each kart model plans from."""
 
 
 def make_mpc_agent(
@@ -26,21 +30,33 @@ def make_mpc_agent(
     overrides: dict[str, Any] | None = None,
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float32,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> MPCAgent:
-    """An :class:`MPCAgent` for a pendulum env id from a resolved agent table.
+    """An :class:`MPCAgent` for ``env_id`` from a resolved agent table.
 
-    ``overrides`` replace controller config fields (used by tuning grids).
+    The pendulum ids plan with the online MLP or the analytic twin (``model``); KartTrack is
+    built by :func:`make_kart_mpc_agent` from ``env_kwargs`` (the env's course and friction).
+    ``overrides`` replace controller config fields (used by tuning grids and quick runs).
     """
-    task = PendulumTask.for_env(env_id)
-    controller_kind = table["controller"]
-    if controller_kind not in CONTROLLERS:
-        raise ValueError(
-            f"{name}: controller must be one of {list(CONTROLLERS)}, got {controller_kind!r}"
+    from smppi_gym.presets import KART_ID
+
+    if env_id == KART_ID:
+        return make_kart_mpc_agent(
+            env_id,
+            table,
+            name=name,
+            overrides=overrides,
+            device=device,
+            dtype=dtype,
+            env_kwargs=env_kwargs,
         )
+    if "cost" in table:
+        raise ValueError(f"{name}: a 'cost' table configures the KartTrack cost, not {env_id}")
+    task = PendulumTask.for_env(env_id)
+    controller_kind = _controller_kind(table, name)
     model_kind = table.get("model", "online_mlp")
     if model_kind not in MODELS:
         raise ValueError(f"{name}: model must be one of {list(MODELS)}, got {model_kind!r}")
-    values = dict(table.get("config", {}), **(overrides or {}))
     learner: OnlineTrainer | None = None
     if model_kind == "online_mlp":
         learner = OnlineTrainer(
@@ -52,23 +68,170 @@ def make_mpc_agent(
         dynamics = learner.step
     else:
         dynamics = task.dynamics
-    controller: MPPI | SMPPI
-    if controller_kind == "mppi":
-        cfg = config_from_dict(MPPIConfig, values, source=f"{name}.config")
-        controller = MPPI(
-            dynamics, task.running_cost, cfg, action_dim=task.action_dim, device=device, dtype=dtype
-        )
-    else:
-        scfg = config_from_dict(SMPPIConfig, values, source=f"{name}.config")
-        controller = SMPPI(
-            dynamics,
-            task.running_cost,
-            scfg,
-            action_dim=task.action_dim,
-            device=device,
-            dtype=dtype,
-        )
+    controller = _make_controller(
+        controller_kind,
+        dynamics,
+        task.running_cost,
+        _config_values(table, overrides),
+        action_dim=task.action_dim,
+        name=name,
+        device=device,
+        dtype=dtype,
+    )
     return MPCAgent(controller, task, learner=learner, name=name)
+
+
+def _controller_kind(table: dict[str, Any], name: str) -> str:
+    kind = table["controller"]
+    if kind not in CONTROLLERS:
+        raise ValueError(f"{name}: controller must be one of {list(CONTROLLERS)}, got {kind!r}")
+    return str(kind)
+
+
+def _config_values(table: dict[str, Any], overrides: dict[str, Any] | None) -> dict[str, Any]:
+    return dict(table.get("config", {}), **(overrides or {}))
+
+
+def _make_controller(
+    kind: str,
+    dynamics: Any,
+    running_cost: Any,
+    values: dict[str, Any],
+    *,
+    action_dim: int,
+    name: str,
+    device: torch.device | str,
+    dtype: torch.dtype,
+) -> MPPI | SMPPI:
+    if kind == "mppi":
+        cfg = config_from_dict(MPPIConfig, values, source=f"{name}.config")
+        return MPPI(dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype)
+    scfg = config_from_dict(SMPPIConfig, values, source=f"{name}.config")
+    return SMPPI(dynamics, running_cost, scfg, action_dim=action_dim, device=device, dtype=dtype)
+
+
+def make_kart_mpc_agent(
+    env_id: str,
+    table: dict[str, Any],
+    *,
+    name: str = "mpc",
+    overrides: dict[str, Any] | None = None,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float32,
+    env_kwargs: dict[str, Any] | None = None,
+) -> MPCAgent:
+    """An :class:`MPCAgent` for KartTrack: the paper's cost on the env's course, planning through
+    the model named by the table's ``model`` key:
+
+    - ``"learned"`` (default): the shipped history MLP
+      (:class:`~smppi_gym.models.vehicle_mlp.LearnedVehicleModel`) with
+      :class:`~smppi_gym.envs.kart.task.KartHistoryTask`, from the ``paper`` observation;
+    - ``"oracle"``: :class:`~smppi_gym.envs.kart.oracle.OracleKartModel` (the plant's twin under
+      the env's friction) with :class:`~smppi_gym.envs.kart.task.KartFullStateTask`, from the
+      ``full`` observation (the preset adds ``env_kwargs = {observation = "full"}``).
+
+    ``env_kwargs`` (the env the agent acts in) give the course, the friction and the vehicle
+    parameters; they must ask for the model's observation and physical actions, else this raises
+    ``ValueError``. The table's ``cost`` sub-table sets
+    :class:`~smppi_gym.envs.kart.task.KartCostWeights` fields (unknown keys raise). The config's
+    action bounds must lie inside the env's action box, and SMPPI's ``dt`` must be the env's
+    control step (a plan step is a control step).
+    """
+    import gymnasium as gym
+
+    from smppi_gym.envs.kart.env import KartTrackEnv
+    from smppi_gym.envs.kart.oracle import OracleKartModel
+    from smppi_gym.envs.kart.task import (
+        KartCost,
+        KartCostWeights,
+        KartFullStateTask,
+        KartHistoryTask,
+    )
+    from smppi_gym.models.vehicle_data import plant_hash
+    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
+    from smppi_gym.models.vehicle_training import load_default_vehicle_model
+
+    controller_kind = _controller_kind(table, name)
+    model_kind = table.get("model", "learned")
+    if model_kind not in KART_MODELS:
+        raise ValueError(
+            f"{name}: on {env_id} model must be one of {list(KART_MODELS)}, got {model_kind!r}"
+        )
+    kwargs = dict(env_kwargs or {})
+    want = KART_MODEL_OBSERVATION[model_kind]
+    observation = kwargs.get("observation", "paper")
+    if observation != want:
+        hint = (
+            ' (add env_kwargs = {observation = "full"} to the preset\'s kart table)'
+            if want == "full"
+            else ""
+        )
+        raise ValueError(
+            f"{name}: model {model_kind!r} plans from the {want!r} observation, but the env "
+            f"kwargs ask for observation={observation!r}{hint}"
+        )
+    if kwargs.get("normalize_actions", False):
+        raise ValueError(
+            f"{name}: MPC on {env_id} needs physical actions (normalize_actions=False)"
+        )
+    weights = config_from_dict(KartCostWeights, table.get("cost", {}), source=f"{name}.cost")
+    probe = gym.make(env_id, **kwargs)
+    try:
+        base = probe.unwrapped
+        if not isinstance(base, KartTrackEnv):
+            raise ValueError(f"{name}: {env_id} did not build a KartTrackEnv")
+        course, friction, params = base.course, base.friction, base.params
+    finally:
+        probe.close()
+    values = _config_values(table, overrides)
+    _check_kart_config(controller_kind, values, params, name)
+    cost = KartCost(course, weights, device=device, dtype=dtype)
+    task: KartHistoryTask | KartFullStateTask
+    if model_kind == "learned":
+        net, meta = load_default_vehicle_model(plant=plant_hash(params))
+        if abs(meta.dt - params.control_dt) > 1e-9:
+            raise ValueError(
+                f"{name}: the shipped vehicle model steps {meta.dt} s, "
+                f"the env {params.control_dt} s"
+            )
+        learned = LearnedVehicleModel(net, dt=meta.dt, device=device, dtype=dtype)
+        task = KartHistoryTask(learned.history, dt=params.control_dt)
+        dynamics = learned.step
+    else:
+        oracle = OracleKartModel(course, friction, params, device=device, dtype=dtype)
+        task = KartFullStateTask()
+        dynamics = oracle.step
+    controller = _make_controller(
+        controller_kind,
+        dynamics,
+        cost,
+        values,
+        action_dim=task.action_dim,
+        name=name,
+        device=device,
+        dtype=dtype,
+    )
+    return MPCAgent(controller, task, name=name)
+
+
+def _check_kart_config(kind: str, values: dict[str, Any], params: Any, name: str) -> None:
+    """Action bounds inside the env's box (``VehicleParams.action_low/high``); SMPPI's dt equal
+    to the control step."""
+    low = np.broadcast_to(np.asarray(values.get("action_low", -np.inf), np.float64), (2,))
+    high = np.broadcast_to(np.asarray(values.get("action_high", np.inf), np.float64), (2,))
+    env_low, env_high = np.asarray(params.action_low), np.asarray(params.action_high)
+    if np.any(low < env_low - 1e-9) or np.any(high > env_high + 1e-9):
+        raise ValueError(
+            f"{name}: action bounds {low.tolist()}..{high.tolist()} must lie inside the env's "
+            f"action box {env_low.tolist()}..{env_high.tolist()} (VehicleParams.action_low/high)"
+        )
+    if kind == "smppi":
+        dt = float(values.get("dt", 1.0))
+        if abs(dt - params.control_dt) > 1e-9:
+            raise ValueError(
+                f"{name}: SMPPI's dt ({dt} s) must be the env's control step "
+                f"({params.control_dt} s); rescale per-step values instead (see SMPPIConfig.dt)"
+            )
 
 
 def make_reference_driver(
@@ -125,7 +288,7 @@ def make_agent_from_table(
 
     kind = agent_kind(table, name)
     if kind == "mpc":
-        return make_mpc_agent(env_id, table, name=name)
+        return make_mpc_agent(env_id, table, name=name, env_kwargs=env_kwargs)
     if kind == "reference_driver":
         return make_reference_driver(env_id, table, name=name, env_kwargs=env_kwargs)
     if kind == "python":

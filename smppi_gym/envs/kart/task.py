@@ -119,3 +119,22 @@ class KartHistoryTask:
             raise RuntimeError("record() before state_from(): no state to pair the action with")
         self._pairs.append(np.concatenate([self._last_velocity, np.asarray(action, np.float64)]))
         del self._pairs[: max(0, len(self._pairs) - self.history)]
+
+
+class KartFullStateTask:
+    """Planning state for the oracle twin (:class:`~smppi_gym.envs.kart.oracle.OracleKartModel`):
+    the env's ``full`` observation as it is, ``[X, Y, psi, v_x, v_y, r, delta, integrator, gear,
+    shift timer]`` (psi wrapped; the twin only takes its sine and cosine). It keeps no history,
+    so ``reset`` and ``record`` do nothing."""
+
+    observation_shape: tuple[int, ...] = (10,)
+    action_dim: int = 2
+
+    def reset(self) -> None:
+        pass
+
+    def state_from(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        return np.asarray(obs, dtype=np.float64).copy()
+
+    def record(self, action: np.ndarray) -> None:
+        pass

@@ -1,0 +1,118 @@
+"""MPC agents on KartTrack: every MPC preset builds for the kart with the learned model and the
+oracle twin and returns a finite action inside the action box; the factory's checks."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import smppi_gym  # noqa: F401
+from smppi_gym.agents import MPCAgent, make_agent
+from smppi_gym.agents.factory import agent_env_kwargs, make_mpc_agent
+from smppi_gym.control import MPPI, SMPPI
+from smppi_gym.envs.kart.task import KartFullStateTask, KartHistoryTask
+from smppi_gym.presets import BUILTIN_AGENT_PRESETS, load_agent_preset
+
+KART_ID = "smppi_gym/KartTrack-v0"
+SMALL = {"num_samples": 32, "horizon": 6}  # SGF needs T >= its window (5)
+ENV_KWARGS = {"scenario": "validation", "n_laps": 1}
+MODEL_ENV_KWARGS = {"learned": {}, "oracle": {"observation": "full"}}
+
+
+def kart_agent(name, model="learned", cost=None, env_kwargs=None):
+    _, table = load_agent_preset(name, KART_ID)
+    table = dict(table, model=model)
+    if cost is not None:
+        table["cost"] = cost
+    kwargs = dict(ENV_KWARGS, **MODEL_ENV_KWARGS[model]) if env_kwargs is None else env_kwargs
+    return make_mpc_agent(KART_ID, table, name=name, overrides=SMALL, env_kwargs=kwargs), kwargs
+
+
+@pytest.mark.parametrize("model", ["learned", "oracle"])
+@pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
+def test_every_mpc_preset_drives_the_kart(name, model):
+    agent, kwargs = kart_agent(name, model)
+    assert isinstance(agent, MPCAgent)
+    task_type = KartHistoryTask if model == "learned" else KartFullStateTask
+    assert isinstance(agent.task, task_type)
+    env = gym.make(KART_ID, **kwargs)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(2):
+        action = agent.act(obs, info)
+        assert action.shape == (2,) and np.isfinite(action).all()
+        assert env.action_space.contains(action.astype(np.float32))
+        obs, _, _, _, info = env.step(action)
+    env.close()
+
+
+def test_kart_presets_carry_the_paper_settings():
+    _, mppi = load_agent_preset("mppi", KART_ID)
+    _, smppi = load_agent_preset("smppi", KART_ID)
+    for table in (mppi, smppi):
+        cfg = table["config"]
+        assert (cfg["num_samples"], cfg["horizon"], cfg["temperature"]) == (10000, 40, 15.0)
+        assert cfg["control_cost_weight"] == 0.0 and table["model"] == "learned"
+    assert mppi["config"]["noise_sigma"] == [4.0, 3.0]
+    assert mppi["config"]["prior_mean"] == [0.0, pytest.approx(40 / 3.6)]
+    assert smppi["config"]["omega"] == [0.8, 0.8] and smppi["config"]["dt"] == 0.1
+    assert smppi["config"]["noise_sigma"] == [70.0, 40.0]  # diag(0.7, 0.4) per step / dt^2
+    assert smppi["config"]["integration"] == "cumulative"
+    agent = make_agent(KART_ID, "smppi", env_kwargs=ENV_KWARGS)
+    assert isinstance(agent.controller, SMPPI) and agent.controller.K == 10000
+    env = gym.make(KART_ID)
+    np.testing.assert_array_equal(agent.controller.action_low.numpy(), env.action_space.low)
+    np.testing.assert_array_equal(agent.controller.action_high.numpy(), env.action_space.high)
+
+
+def test_oracle_preset_adds_the_full_observation(tmp_path):
+    preset = tmp_path / "mppi_oracle.toml"
+    preset.write_text(
+        '[default]\ncontroller = "mppi"\n["smppi_gym/KartTrack-v0"]\nmodel = "oracle"\n'
+        'env_kwargs = { observation = "full" }\n["smppi_gym/KartTrack-v0".config]\n'
+        "num_samples = 16\nhorizon = 3\naction_low = [-8.0, 0.0]\naction_high = [8.0, 30.0]\n"
+    )
+    kwargs = agent_env_kwargs(KART_ID, str(preset), ENV_KWARGS)
+    assert kwargs == dict(ENV_KWARGS, observation="full")
+    agent = make_agent(KART_ID, str(preset), env_kwargs=ENV_KWARGS)
+    assert isinstance(agent, MPCAgent) and isinstance(agent.controller, MPPI)
+    assert isinstance(agent.task, KartFullStateTask)
+
+
+def test_kart_factory_rejects_a_mismatched_interface_and_unknown_cost_keys():
+    with pytest.raises(ValueError, match=r"'oracle' plans from the 'full' observation.*env_kwargs"):
+        kart_agent("mppi", "oracle", env_kwargs=ENV_KWARGS)
+    with pytest.raises(ValueError, match=r"'learned' plans from the 'paper' observation"):
+        kart_agent("mppi", env_kwargs={"observation": "track"})
+    with pytest.raises(ValueError, match="physical actions"):
+        kart_agent("mppi", env_kwargs={"normalize_actions": True})
+    with pytest.raises(ValueError, match=r"mppi.cost: unknown key\(s\) \['vref'\].*v_ref"):
+        kart_agent("mppi", cost={"vref": 5.0})
+    with pytest.raises(ValueError, match="model must be one of"):
+        kart_agent("mppi", "online_mlp", env_kwargs={})
+    _, table = load_agent_preset("mppi", KART_ID)
+    table["config"]["action_high"] = [9.0, 30.0]
+    with pytest.raises(ValueError, match="inside the env's action box"):
+        make_mpc_agent(KART_ID, table, overrides=SMALL)
+    _, table = load_agent_preset("smppi", KART_ID)
+    table["config"]["dt"] = 1.0
+    with pytest.raises(ValueError, match="control step"):
+        make_mpc_agent(KART_ID, table, overrides=SMALL)
+    _, table = load_agent_preset("mppi", "smppi_gym/PendulumSwingUp-v0")
+    with pytest.raises(ValueError, match="KartTrack cost"):
+        make_mpc_agent("smppi_gym/PendulumSwingUp-v0", dict(table, cost={"v_ref": 1.0}))
+
+
+def test_cost_table_reaches_the_cost_and_history_restarts_after_an_off_track_reset():
+    agent, kwargs = kart_agent("smppi", cost={"v_ref": 5.0, "slip": 2.0})
+    cost = agent.controller.running_cost
+    assert cost.weights.v_ref == 5.0 and cost.weights.slip == 2.0
+    env = gym.make(KART_ID, **kwargs)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(agent.act(obs, info))
+    task = agent.task
+    assert isinstance(task, KartHistoryTask) and len(task._pairs) == task.history == 2
+    state = task.state_from(obs, dict(info, off_track=True))  # put back at the start
+    assert task._pairs == []
+    np.testing.assert_allclose(state[6:], [*obs[:3], 0.0, obs[0]])  # filler: the current state
