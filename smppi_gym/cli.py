@@ -113,11 +113,20 @@ def _collect_data(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     mu_values = args.mu or list(data.TRAINING_MU)
     train = data.collect(
-        mu_values=mu_values, duration=args.duration, seed=args.seed, progress=not args.no_progress
+        mu_values=mu_values,
+        duration=args.duration,
+        seed=args.seed,
+        progress=not args.no_progress,
+        highspeed=args.highspeed,
     )
     validation = data.collect_validation(duration=args.duration, seed=args.seed)
     out = Path(args.out)
-    common = {"plant_hash": data.plant_hash(), "seed": args.seed, "duration_s": args.duration}
+    common = {
+        "plant_hash": data.plant_hash(),
+        "seed": args.seed,
+        "duration_s": args.duration,
+        "highspeed": args.highspeed,
+    }
     train_path = data.save_segments(out / "vehicle_train.npz", train, kind="train", **common)
     val_path = data.save_segments(
         out / "vehicle_validation.npz", validation, kind="validation", **common
@@ -236,6 +245,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--mu", nargs="+", type=float, help="friction levels (default 0.4 ... 1.0)")
     d.add_argument("--duration", type=float, default=120.0, help="seconds per manoeuvre")
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument(
+        "--highspeed",
+        choices=["aware", "blind"],
+        default="aware",
+        help="high-speed runs with the friction-aware driver (default) or the blind one",
+    )
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=_collect_data)
 

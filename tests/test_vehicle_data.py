@@ -82,3 +82,12 @@ def test_shipped_model_beats_constant_velocity_on_validation_by_a_wide_margin():
     roll_base = rollout_errors(None, validation, meta.history)
     for name in ("v_x", "v_y", "r"):
         assert roll[name]["rms"] < 0.5 * roll_base[name]["rms"], name
+
+
+def test_blind_high_speed_runs_reach_the_grip_limit_and_are_cut_at_each_reset():
+    kwargs = {"mu_values": [0.5], "manoeuvres": [("highspeed", "ccw")], "duration": 60.0}
+    aware = collect(progress=False, **kwargs)
+    blind = collect(progress=False, highspeed="blind", **kwargs)
+    assert len(aware) == 1 and len(blind) > 1  # the blind driver leaves the track
+    with pytest.raises(ValueError, match="highspeed"):
+        collect(progress=False, highspeed="fast", **kwargs)

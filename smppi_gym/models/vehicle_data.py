@@ -29,7 +29,7 @@ import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -111,8 +111,14 @@ def _driver_policy(driver: ReferenceDriver) -> Any:
     return lambda obs, info, step: driver.act(obs, info)
 
 
-def _highspeed_policy(env: KartTrackEnv, rng: np.random.Generator) -> Any:
-    return _driver_policy(ReferenceDriver(env.course, env.friction, v_max=40 * KMH))
+def _highspeed_policy(env: KartTrackEnv, rng: np.random.Generator, aware: bool = True) -> Any:
+    """The reference driver capped at 40 km/h. ``aware=False`` plans every corner for mu = 1
+    whatever the road's friction, so on low grip it reaches the limit, slides and may leave the
+    track (the run is cut there): data nearer the grip limit than the default's."""
+    driver = ReferenceDriver(
+        env.course, env.friction, friction_aware=aware, blind_mu=1.0, v_max=40 * KMH
+    )
+    return _driver_policy(driver)
 
 
 def _sliding_policy(env: KartTrackEnv, rng: np.random.Generator, steps: int) -> Any:
@@ -146,8 +152,16 @@ def collect(
     seed: int = 0,
     params: VehicleParams | None = None,
     progress: bool = True,
+    highspeed: Literal["aware", "blind"] = "aware",
 ) -> list[Segment]:
-    """The training manoeuvres, seeded: the same arguments give the same data."""
+    """The training manoeuvres, seeded: the same arguments give the same data.
+
+    ``highspeed="blind"`` drives the high-speed runs with the friction-blind driver (see
+    :func:`_highspeed_policy`); the default, the friction-aware driver, is the paper's protocol
+    as the project reads it and the data the shipped model was trained on.
+    """
+    if highspeed not in ("aware", "blind"):
+        raise ValueError(f"highspeed must be one of ['aware', 'blind'], got {highspeed!r}")
     params = params or VehicleParams()
     steps = round(duration / params.control_dt)
     jobs = [(mu, name, direction) for mu in mu_values for name, direction in manoeuvres]
@@ -160,7 +174,10 @@ def collect(
             policy = _sliding_policy(env, rng, steps)
         else:
             env = KartTrackEnv("uniform", mu=mu, direction=direction, params=params)
-            policy = (_zigzag_policy if name == "zigzag" else _highspeed_policy)(env, rng)
+            if name == "zigzag":
+                policy = _zigzag_policy(env, rng)
+            else:
+                policy = _highspeed_policy(env, rng, aware=highspeed == "aware")
         meta = {"mu": mu, "manoeuvre": name, "direction": direction, "seed": job_seed}
         segments += list(_drive(env, policy, steps, meta, job_seed))
     return segments
