@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -17,6 +18,8 @@ def _pendulum_study(args: argparse.Namespace) -> int:
     from smppi_gym.studies import pendulum as study
 
     preset = load_env_preset(args.env_preset)
+    if args.tuning_seeds:
+        preset = dataclasses.replace(preset, tuning_seeds=tuple(args.tuning_seeds))
     out = Path(args.out)
     overrides: dict[str, dict[str, float]] = {}
     if args.tuned:
@@ -190,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--quick", action="store_true", help="5 methods, 7 velocities, 1 seed, 500 steps"
     )
     p.add_argument("--tune", action="store_true", help="run the tuning grid on the tuning seeds")
+    p.add_argument("--tuning-seeds", nargs="+", type=int, help="override the preset's tuning seeds")
     p.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
     p.add_argument(
         "--replot", action="store_true", help="redraw table.md and figures from a finished --out"

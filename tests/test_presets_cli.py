@@ -103,3 +103,32 @@ def test_cli_reports_bad_preset_as_error(tmp_path, capsys):
     bad.write_text('env_id = "smppi_gym/PendulumSwingUp-v0"\nsteps = 0\n')
     assert main(["pendulum-study", "--env-preset", str(bad), "--out", str(tmp_path)]) == 2
     assert "steps" in capsys.readouterr().err
+
+
+def test_cli_tuning_writes_the_grid_and_the_choice(tmp_path, capsys):
+    import json
+
+    rc = main(
+        [
+            "pendulum-study",
+            "--tune",
+            "--steps",
+            "20",
+            "--methods",
+            "mppi",
+            "--workers",
+            "1",
+            "--tuning-seeds",
+            "7",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    result = json.loads((tmp_path / "tuning.json").read_text())
+    assert len(result["grid"]) == 6
+    assert set(result["chosen"]) == {"mppi"}
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "tuning.csv").open()))
+    assert len(rows) == 6 * 7 and {r["seed"] for r in rows} == {"7"}
