@@ -194,6 +194,33 @@ def _wrap(angle: float) -> float:
 
 
 @_jit
+def _closest_on_segment(
+    g: FloatArray, i: int, x: float, y: float, lo: float, hi: float
+) -> tuple[float, float, float, float, float]:
+    """Nearest point of segment ``i`` of ``g`` within arc length ``[lo, hi]`` of its start:
+    ``(squared distance, arc length along it, foot x, foot y, heading there)``."""
+    if g[i, _G_ARC] == 0.0:
+        c, sn = g[i, _G_COS], g[i, _G_SIN]
+        x0, y0 = g[i, _G_X0], g[i, _G_Y0]
+        along = min(max((x - x0) * c + (y - y0) * sn, lo), hi)
+        fx, fy = x0 + along * c, y0 + along * sn
+        return (x - fx) ** 2 + (y - fy) ** 2, along, fx, fy, g[i, _G_H0]
+    r, sign = g[i, _G_R], g[i, _G_SIGN]
+    vx, vy = x - g[i, _G_CX], y - g[i, _G_CY]
+    u_lo, u_hi = lo / r, hi / r
+    gap_middle = 0.5 * (u_lo + u_hi) - math.pi
+    polar = sign * (math.atan2(vy, vx) - g[i, _G_PHI0])
+    free = (polar - gap_middle) % _TWO_PI + gap_middle
+    u = min(max(free, u_lo), u_hi)
+    rho = math.hypot(vx, vy)
+    # The law of cosines in this form stays accurate when the point is near the arc.
+    d2 = (rho - r) ** 2 + 4.0 * rho * r * math.sin(0.5 * (free - u)) ** 2
+    phi = g[i, _G_PHI0] + sign * u
+    fx, fy = g[i, _G_CX] + r * math.cos(phi), g[i, _G_CY] + r * math.sin(phi)
+    return d2, r * u, fx, fy, phi + sign * 0.5 * math.pi
+
+
+@_jit
 def project_point(
     x: float, y: float, s_hint: float, use_hint: bool, window: float, g: FloatArray, length: float
 ) -> tuple[float, float, float, float]:
@@ -207,8 +234,7 @@ def project_point(
         return x, y, 0.0, abs(y)
     best = -1
     best_d2 = math.inf
-    best_lo = 0.0
-    best_hi = 0.0
+    best_along = best_fx = best_fy = best_heading = 0.0
     for i in range(n):
         seg_len = g[i, _G_LEN]
         if use_hint:
@@ -222,44 +248,13 @@ def project_point(
         else:
             lo = 0.0
             hi = seg_len
-        if g[i, _G_ARC] == 0.0:
-            c, sn = g[i, _G_COS], g[i, _G_SIN]
-            x0, y0 = g[i, _G_X0], g[i, _G_Y0]
-            t = min(max((x - x0) * c + (y - y0) * sn, lo), hi)
-            fx, fy = x0 + t * c, y0 + t * sn
-            d2 = (x - fx) ** 2 + (y - fy) ** 2
-        else:
-            r, sign = g[i, _G_R], g[i, _G_SIGN]
-            vx, vy = x - g[i, _G_CX], y - g[i, _G_CY]
-            u_lo, u_hi = lo / r, hi / r
-            gap_middle = 0.5 * (u_lo + u_hi) - math.pi
-            polar = sign * (math.atan2(vy, vx) - g[i, _G_PHI0])
-            free = (polar - gap_middle) % _TWO_PI + gap_middle
-            u = min(max(free, u_lo), u_hi)
-            rho = math.hypot(vx, vy)
-            d2 = (rho - r) ** 2 + 4.0 * rho * r * math.sin(0.5 * (free - u)) ** 2
+        d2, along, fx, fy, heading = _closest_on_segment(g, i, x, y, lo, hi)
         if d2 < best_d2:
-            best_d2, best, best_lo, best_hi = d2, i, lo, hi
-    i = best
-    if g[i, _G_ARC] == 0.0:
-        c, sn = g[i, _G_COS], g[i, _G_SIN]
-        x0, y0 = g[i, _G_X0], g[i, _G_Y0]
-        along = min(max((x - x0) * c + (y - y0) * sn, best_lo), best_hi)
-        fx, fy, heading = x0 + along * c, y0 + along * sn, g[i, _G_H0]
-    else:
-        r, sign = g[i, _G_R], g[i, _G_SIGN]
-        vx, vy = x - g[i, _G_CX], y - g[i, _G_CY]
-        u_lo, u_hi = best_lo / r, best_hi / r
-        gap_middle = 0.5 * (u_lo + u_hi) - math.pi
-        polar = sign * (math.atan2(vy, vx) - g[i, _G_PHI0])
-        free = (polar - gap_middle) % _TWO_PI + gap_middle
-        u = min(max(free, u_lo), u_hi)
-        phi = g[i, _G_PHI0] + sign * u
-        fx, fy = g[i, _G_CX] + r * math.cos(phi), g[i, _G_CY] + r * math.sin(phi)
-        along, heading = r * u, phi + sign * 0.5 * math.pi
-    lateral = math.cos(heading) * (y - fy) - math.sin(heading) * (x - fx)
-    s = (g[i, _G_START] + along) % length
-    return s, lateral, _wrap(heading), math.sqrt(best_d2)
+            best_d2, best = d2, i
+            best_along, best_fx, best_fy, best_heading = along, fx, fy, heading
+    lateral = math.cos(best_heading) * (y - best_fy) - math.sin(best_heading) * (x - best_fx)
+    s = (g[best, _G_START] + best_along) % length
+    return s, lateral, _wrap(best_heading), math.sqrt(best_d2)
 
 
 @_jit
@@ -488,6 +483,18 @@ def check_choice(name: str, value: str, valid: Sequence[str]) -> None:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, valid))}; got {value!r}")
 
 
+def check_episode_options(
+    observation: str, off_track: str, n_laps: int, start_noise: float
+) -> None:
+    """The constructor checks the single and the vector env share, each naming its field."""
+    check_choice("observation", observation, OBSERVATION_MODES)
+    check_choice("off_track", off_track, OFF_TRACK_MODES)
+    if not (isinstance(n_laps, int | np.integer) and n_laps >= 1):
+        raise ValueError(f"n_laps must be an integer >= 1, got {n_laps!r}")
+    if not (math.isfinite(start_noise) and start_noise >= 0.0):
+        raise ValueError(f"start_noise must be finite and >= 0, got {start_noise}")
+
+
 def observation_space(
     mode: str, params: VehicleParams, geometry: TrackGeometry, normalize: bool = False
 ) -> spaces.Box:
@@ -652,15 +659,10 @@ class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         params: VehicleParams | None = None,
         start_noise: float = 0.0,
     ) -> None:
-        check_choice("observation", observation, OBSERVATION_MODES)
-        check_choice("off_track", off_track, OFF_TRACK_MODES)
+        check_episode_options(observation, off_track, n_laps, start_noise)
         check_choice("render_backend", render_backend, RENDER_BACKENDS)
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])
-        if not (isinstance(n_laps, int | np.integer) and n_laps >= 1):
-            raise ValueError(f"n_laps must be an integer >= 1, got {n_laps!r}")
-        if not (math.isfinite(start_noise) and start_noise >= 0.0):
-            raise ValueError(f"start_noise must be finite and >= 0, got {start_noise}")
         self.params = params if params is not None else VehicleParams()
         self.course, self.friction = make_course(
             scenario, mu, corner_mu, base_mu, direction, open_area

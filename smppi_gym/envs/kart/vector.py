@@ -34,14 +34,12 @@ from gymnasium.vector.utils import batch_space
 from smppi_gym.envs.kart import vehicle as V
 from smppi_gym.envs.kart.env import (
     LOOKAHEAD,
-    OBSERVATION_MODES,
-    OFF_TRACK_MODES,
     OFF_TRACK_PENALTY,
     RESET_OPTIONS,
     TrackGeometry,
     action_space,
     advance_batch,
-    check_choice,
+    check_episode_options,
     features_batch,
     make_course,
     observation_space,
@@ -79,16 +77,11 @@ class KartTrackVectorEnv(VectorEnv):
     ) -> None:
         if not (isinstance(num_envs, int | np.integer) and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        check_choice("observation", observation, OBSERVATION_MODES)
-        check_choice("off_track", off_track, OFF_TRACK_MODES)
+        check_episode_options(observation, off_track, n_laps, start_noise)
         if render_mode is not None:
             raise ValueError(f"the vector env does not render; got render_mode={render_mode!r}")
-        if not (isinstance(n_laps, int | np.integer) and n_laps >= 1):
-            raise ValueError(f"n_laps must be an integer >= 1, got {n_laps!r}")
         if max_episode_steps is not None and max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
-        if not (math.isfinite(start_noise) and start_noise >= 0.0):
-            raise ValueError(f"start_noise must be finite and >= 0, got {start_noise}")
         self.num_envs = int(num_envs)
         self.params = params if params is not None else VehicleParams()
         self.course, self.friction = make_course(
