@@ -472,3 +472,12 @@ def test_per_dimension_clamp_matches_tensor_clamp():
     before = free.clone()
     _clamp_per_dim_(free, torch.full((2,), -np.inf), torch.full((2,), np.inf))
     assert torch.equal(free, before)
+
+
+def test_the_returned_action_is_the_callers_to_modify():
+    ctrl = pendulum_smppi()
+    action = ctrl.command(torch.tensor([np.pi, 0.0]))
+    kept = action.clone()
+    action.numpy()[:] = 123.0  # a numpy view shares the tensor's memory
+    assert torch.equal(ctrl.diagnostics.action, kept)
+    assert torch.equal(ctrl.last_action, kept)

@@ -405,19 +405,23 @@ class _Sampler:
         all_nonfinite: bool,
         applied: bool,
     ) -> torch.Tensor:
+        """Record the diagnostics (``nominal`` and ``nominal_actions`` are fresh copies made by
+        the caller) and return ``action``; the controller keeps its own copy, so the caller may
+        modify what it gets."""
+        kept = action.clone()
         ess = 0.0 if all_nonfinite else float(1.0 / (weights**2).sum())
         self.diagnostics = Diagnostics(
-            nominal=nominal.clone(),
-            nominal_actions=None if nominal_actions is None else nominal_actions.clone(),
+            nominal=nominal,
+            nominal_actions=nominal_actions,
             weighted_noise=weighted,
             sample_costs=costs,
             weights=weights,
             effective_sample_size=ess,
-            action=action.clone(),
+            action=kept,
             all_nonfinite=all_nonfinite,
         )
         if applied:
-            self.last_action = action.clone()
+            self.last_action = kept
         return action
 
     def set_last_action(self, action: torch.Tensor | np.ndarray) -> None:
