@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from smppi_gym.agents.reference_driver import ReferenceDriver
@@ -41,3 +42,9 @@ def test_oracle_model_reproduces_the_env_step_by_step():
             matched += 1
             np.testing.assert_allclose(pred, info["state"], atol=1e-8, rtol=0)
     assert matched / total > 0.97
+
+
+def test_friction_map_rejects_a_bad_resolution():
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="resolution"):
+            FrictionMap(make_track(), friction_profile("validation"), resolution=bad)

@@ -91,3 +91,11 @@ def test_blind_high_speed_runs_reach_the_grip_limit_and_are_cut_at_each_reset():
     assert len(aware) == 1 and len(blind) > 1  # the blind driver leaves the track
     with pytest.raises(ValueError, match="highspeed"):
         collect(progress=False, highspeed="fast", **kwargs)
+
+
+@pytest.mark.parametrize("duration", [0.0, -5.0, float("nan"), float("inf")])
+def test_bad_duration_is_rejected_by_name(duration):
+    with pytest.raises(ValueError, match="duration"):
+        collect(progress=False, duration=duration, mu_values=[0.5])
+    with pytest.raises(ValueError, match="duration"):
+        collect_validation(duration=duration)

@@ -160,6 +160,7 @@ def collect(
     :func:`_highspeed_policy`); the default, the friction-aware driver, is the paper's protocol
     as the project reads it and the data the shipped model was trained on.
     """
+    _check_duration(duration)
     if highspeed not in ("aware", "blind"):
         raise ValueError(f"highspeed must be one of ['aware', 'blind'], got {highspeed!r}")
     params = params or VehicleParams()
@@ -187,6 +188,7 @@ def collect_validation(
     *, duration: float = 120.0, seed: int = 0, params: VehicleParams | None = None
 ) -> list[Segment]:
     """Validation set: validation friction, the reference driver at 35 and 40 km/h, both ways."""
+    _check_duration(duration)
     params = params or VehicleParams()
     steps = round(duration / params.control_dt)
     segments: list[Segment] = []
@@ -203,6 +205,11 @@ def collect_validation(
         }
         segments += list(_drive(env, _driver_policy(driver), steps, meta, seed * 1000 + index))
     return segments
+
+
+def _check_duration(duration: float) -> None:
+    if not (np.isfinite(duration) and duration >= 1.0):
+        raise ValueError(f"duration must be at least 1 s per manoeuvre, got {duration}")
 
 
 def _progress(items: Sequence[Any], enabled: bool, desc: str) -> Iterator[Any]:

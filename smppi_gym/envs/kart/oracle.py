@@ -35,6 +35,8 @@ class FrictionMap:
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
     ) -> None:
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise ValueError(f"resolution must be a positive number of metres, got {resolution}")
         self.resolution = float(resolution)
         self.base_mu = float(friction.base_mu)
         cost_map = course.cost_map()
