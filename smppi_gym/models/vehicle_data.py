@@ -24,7 +24,6 @@ metadata (mu, manoeuvre, direction, seed), plus the plant hash and the collectio
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -50,8 +49,7 @@ KMH = 1 / 3.6
 
 def plant_hash(params: VehicleParams | None = None) -> str:
     """A short hash of the plant's packed parameters (a model trained on another plant warns)."""
-    packed = (params or VehicleParams()).pack()
-    return hashlib.sha256(np.ascontiguousarray(packed).tobytes()).hexdigest()[:16]
+    return (params or VehicleParams()).plant_hash()
 
 
 @dataclass

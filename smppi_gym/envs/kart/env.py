@@ -141,15 +141,13 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from smppi_gym.envs.kart import vehicle as V
+from smppi_gym.envs.kart.scenario import make_course
 from smppi_gym.envs.kart.track import (
-    SCENARIOS,
     TRACK_LENGTH,
     Course,
     FrictionProfile,
     Skidpad,
     Track,
-    friction_profile,
-    make_track,
     plot_track,
 )
 from smppi_gym.envs.kart.vehicle import VehicleParams
@@ -454,27 +452,6 @@ class TrackGeometry:
 # --------------------------------------------------------------------------------------------
 # Construction helpers shared with the vector env.
 # --------------------------------------------------------------------------------------------
-
-
-def make_course(
-    scenario: str,
-    mu: float | None,
-    corner_mu: Sequence[float] | None,
-    base_mu: float | None,
-    direction: str,
-    open_area: bool,
-) -> tuple[Course, FrictionProfile]:
-    """The course and friction profile for the env arguments (``ValueError`` on bad input)."""
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown friction scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
-    if direction not in ("ccw", "cw"):
-        raise ValueError(f"direction must be one of 'ccw', 'cw', got {direction!r}")
-    if open_area:
-        if corner_mu is not None or base_mu is not None:
-            raise ValueError("open_area=True has one friction: pass mu=, not corner_mu/base_mu")
-        return Skidpad(), friction_profile("uniform", mu=1.0 if mu is None else mu)
-    friction = friction_profile(scenario, mu=mu, corner_mu=corner_mu, base_mu=base_mu)
-    return make_track(direction), friction  # type: ignore[arg-type]
 
 
 def check_choice(name: str, value: str, valid: Sequence[str]) -> None:

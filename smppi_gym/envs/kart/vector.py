@@ -41,11 +41,11 @@ from smppi_gym.envs.kart.env import (
     advance_batch,
     check_episode_options,
     features_batch,
-    make_course,
     observation_space,
     start_state,
     zone_batch,
 )
+from smppi_gym.envs.kart.scenario import make_course
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 _TWO_PI = 2.0 * math.pi

@@ -67,6 +67,7 @@ Three implementations share these equations:
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -301,6 +302,11 @@ class VehicleParams:
         """
         scalars = [float(getattr(self, name)) for name in PACKED_SCALARS]
         return np.concatenate([np.array(scalars), *self.gear_tables()])
+
+    def plant_hash(self) -> str:
+        """A short hash of the packed parameters: a learned model trained on another plant is
+        refused (see :func:`smppi_gym.models.vehicle_mlp.load_model`)."""
+        return hashlib.sha256(np.ascontiguousarray(self.pack()).tobytes()).hexdigest()[:16]
 
 
 PACKED_SCALARS: tuple[str, ...] = (
