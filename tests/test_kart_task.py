@@ -51,3 +51,26 @@ def test_history_task_builds_the_planning_state_and_restarts_after_a_reset():
     assert s3.shape == (16,)
     with pytest.raises(RuntimeError, match="record"):
         KartHistoryTask(history=2).record(np.zeros(2))
+
+
+def test_cpu_kernel_equals_the_tensor_cost_on_and_off_the_track():
+    """The compiled CPU pass and the tensor formula (any device) give the same cost."""
+    track = make_track()
+    cost = KartCost(track, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(0)
+    n = 20000
+    states = torch.zeros(n, 6, dtype=torch.float64)
+    s = torch.rand(n, generator=gen, dtype=torch.float64) * track.length
+    x, y, _, _ = track.centerline(s.numpy())
+    lateral = (torch.rand(n, generator=gen, dtype=torch.float64) - 0.5) * 12.0
+    states[:, 0] = torch.as_tensor(x) + lateral
+    states[:, 1] = torch.as_tensor(y) - lateral
+    states[:, 3] = torch.rand(n, generator=gen, dtype=torch.float64) * 25.0 - 2.0
+    states[:, 4] = torch.randn(n, generator=gen, dtype=torch.float64) * 2.0
+    states[:5, 0] = torch.tensor([float("nan"), float("inf"), -1e6, 1e6, 0.0])
+    actions = torch.zeros(n, 2, dtype=torch.float64)
+    for t in (0, 7):
+        fused, tensor = cost(states, actions, t), cost.cost_tensor(states, t)
+        torch.testing.assert_close(fused, tensor, rtol=1e-12, atol=1e-9)
+    off_track = cost.cost_map.lookup(states[:, 0], states[:, 1])
+    assert 0.1 < float(off_track.mean()) < 0.9  # the test covers both sides of the edge

@@ -85,6 +85,48 @@ def test_batched_rollout_equals_single_sample_rollouts():
         torch.testing.assert_close(single[0], batched[k], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("history", [1, 2, 4])
+def test_fused_rollout_scores_what_stepping_scores(history):
+    """``rollout`` (rolling buffer, biases in the weights) is the function of T ``step`` calls:
+    the same running-cost states at every t, the same terminal state, the same total."""
+    torch.manual_seed(history)
+    net = VehicleMLP(history=history).double()
+    net.set_normalisation(torch.randn(80, 5 * history).double() * 2, torch.randn(80, 3).double())
+    model = LearnedVehicleModel(net, dtype=torch.float64)
+    rng = np.random.default_rng(history)
+    state = torch.as_tensor(rng.normal(size=model.state_size))
+    actions = torch.as_tensor(rng.normal(size=(7, 5, 2)))
+    seen: dict[str, list[torch.Tensor]] = {"step": [], "rollout": []}
+
+    def cost_for(key):
+        def running(states, acts, t):
+            seen[key].append(states[:, :6].clone())
+            return states[:, 0] ** 2 + t * states[:, 4] + acts[:, 1]
+
+        return running
+
+    def terminal(states):
+        return states.sum(dim=1)
+
+    x = state.expand(7, -1)
+    expected = torch.zeros(7, dtype=torch.float64)
+    for t in range(5):
+        x = model.step(x, actions[:, t])
+        expected += cost_for("step")(x, actions[:, t], t)
+    expected += terminal(x)
+    total = model.rollout(state, actions, cost_for("rollout"), terminal)
+    torch.testing.assert_close(total, expected, rtol=1e-12, atol=1e-12)
+    for a, b in zip(seen["step"], seen["rollout"], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    # A second call reuses the buffers and must not see the first call's data.
+    again = model.rollout(state, actions, lambda s, a, t: s[:, 3], None)
+    x, direct = state.expand(7, -1), torch.zeros(7, dtype=torch.float64)
+    for t in range(5):
+        x = model.step(x, actions[:, t])
+        direct += x[:, 3]
+    torch.testing.assert_close(again, direct, rtol=1e-12, atol=1e-12)
+
+
 def test_history_shifts_and_pose_integrates_velocity():
     net = VehicleMLP(history=2)
     torch.nn.init.zeros_(net.net[-1].weight)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -210,13 +211,25 @@ class LearnedVehicleModel:
         self.pair = net.state_dim + net.action_dim
         self.state_size = POSE_DIM + net.state_dim + self.pair * (net.history - 1)
         self.layers = fold_layers(self.net)
+        self.augmented_layers = augment_layers(self.layers, self.history, self.pair)
+        self._buffers: dict[str, torch.Tensor] = {}
 
-    def predict_change(self, features: torch.Tensor) -> torch.Tensor:
-        """Raw features ``(K, n)`` -> state change ``(K, |x|)`` through the folded layers."""
+    def predict_change(
+        self, features: torch.Tensor, out: list[torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """Raw features ``(K, n)`` -> state change ``(K, |x|)`` through the folded layers.
+
+        ``out``: one preallocated ``(K, width)`` buffer per layer (inference mode only), so a
+        rollout allocates nothing per step.
+        """
         z = features
         last = len(self.layers) - 1
         for i, (weight, bias) in enumerate(self.layers):
-            z = torch.addmm(bias, z, weight)
+            z = (
+                torch.addmm(bias, z, weight)
+                if out is None
+                else torch.addmm(bias, z, weight, out=out[i])
+            )
             if i < last:
                 z = z.relu_() if torch.is_inference_mode_enabled() else torch.relu(z)
         return z
@@ -239,6 +252,109 @@ class LearnedVehicleModel:
         v_x, v_y = mid[:, 0], mid[:, 1]
         rates = torch.stack((v_x * cos - v_y * sin, v_x * sin + v_y * cos, mid[:, 2]), dim=1)
         return torch.cat((pose + rates * self.dt, vel + delta, features[:, self.pair :]), dim=1)
+
+    def _buffer(
+        self, name: str, shape: tuple[int, ...], like: torch.Tensor, *, ones_last: bool = False
+    ) -> torch.Tensor:
+        """A reused scratch tensor (reallocated only when the shape, dtype or device change);
+        ``ones_last``: its last column is set to 1 when it is made (nothing writes there)."""
+        buf = self._buffers.get(name)
+        if buf is None or (buf.shape, buf.dtype, buf.device) != (shape, like.dtype, like.device):
+            buf = self._buffers[name] = torch.empty(shape, dtype=like.dtype, device=like.device)
+            if ones_last:
+                buf[..., -1] = 1.0
+        return buf
+
+    @torch.inference_mode()
+    def rollout(
+        self,
+        state: torch.Tensor,
+        actions: torch.Tensor,
+        running_cost: Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor],
+        terminal_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """Total cost ``(K,)`` of the action sequences ``actions`` ``(K, T, 2)`` from one
+        planning state ``state`` ``(state_size,)``: the sum over t of
+        ``running_cost(x_{t+1}, a_t, t)`` (plus ``terminal_cost(x_T)``), the function of
+        stepping :meth:`step` T times (equal to float rounding), in fewer and cheaper ops.
+
+        - The state-action pairs of all K samples live in one ``(K, T + h - 1, 6)`` buffer that
+          holds the history, the sampled actions and, step by step, the predicted velocities,
+          each pair followed by a constant 1. The network reads its input as a strided window
+          of ``h`` rows of it: nothing is concatenated or shifted per step.
+        - The biases ride in the weights (:func:`augment_layers`) against that 1 and a ones
+          column kept in every hidden buffer, so each layer is one ``mm`` written straight into
+          its reused buffer: ``addmm`` would first copy the bias over the whole output, which
+          costs as much as the product for layers this narrow.
+        - The cost sees ``(K, 6)`` states ``[X, Y, psi, v_x, v_y, r]`` (the planning state
+          without its history, which no running cost reads); the terminal cost gets the full
+          planning state.
+        """
+        k, horizon = actions.shape[0], actions.shape[1]
+        h, nx, dt = self.history, self.net.state_dim, self.dt
+        like = actions
+        pairs = self._buffer("pairs", (k, horizon + h - 1, self.pair + 1), like, ones_last=True)
+        frame = self._buffer("frame", (k, POSE_DIM + nx), like)
+        hidden = [
+            self._buffer(f"hidden{i}", (k, w.shape[1] + 1), like, ones_last=True)
+            for i, w in enumerate(self.augmented_layers[:-1])
+        ]
+        delta = self._buffer("delta", (k, nx), like)
+        mid = self._buffer("mid", (k, nx), like)
+        psi_mid, cos, sin, tmp = (self._buffer(name, (k,), like) for name in "pcst")
+        state = state.to(like.dtype)
+        pairs[:, : h - 1, : self.pair] = state[POSE_DIM + nx :].view(h - 1, self.pair)
+        pairs[:, h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx]
+        pairs[:, h - 1 :, nx : self.pair] = actions
+        frame.copy_(state[: POSE_DIM + nx].expand(k, -1))
+        pose, vel = frame[:, :POSE_DIM], frame[:, POSE_DIM:]
+        outputs = [buf[:, :-1] for buf in hidden] + [delta]
+        total: torch.Tensor | None = None
+        for t in range(horizon):
+            z = pairs[:, t : t + h].reshape(k, h * (self.pair + 1))
+            for i, (weight, out) in enumerate(zip(self.augmented_layers, outputs, strict=True)):
+                torch.mm(z, weight, out=out)
+                if i < len(hidden):
+                    z = hidden[i].clamp_min_(0.0)  # contiguous, and relu keeps the ones
+            # The midpoint rule of ``step``, term by term, in place.
+            torch.add(vel, delta, alpha=0.5, out=mid)
+            torch.add(pose[:, 2], mid[:, 2], alpha=0.5 * dt, out=psi_mid)
+            torch.cos(psi_mid, out=cos)
+            torch.sin(psi_mid, out=sin)
+            v_x, v_y = mid[:, 0], mid[:, 1]
+            torch.mul(v_x, cos, out=tmp).sub_(v_y * sin)
+            pose[:, 0].add_(tmp.mul_(dt))
+            torch.mul(v_x, sin, out=tmp).add_(v_y * cos)
+            pose[:, 1].add_(tmp.mul_(dt))
+            pose[:, 2].add_(mid[:, 2] * dt)
+            vel.add_(delta)
+            if t + 1 < horizon:
+                pairs[:, t + h, :nx] = vel
+            cost = running_cost(frame, actions[:, t], t)
+            total = cost.clone() if total is None else total.add_(cost)
+        assert total is not None  # T >= 1
+        if terminal_cost is not None:
+            history = pairs[:, horizon : horizon + h - 1, : self.pair].reshape(k, -1)
+            total.add_(terminal_cost(torch.cat((frame, history), dim=1)))
+        return total
+
+
+def augment_layers(
+    layers: list[tuple[torch.Tensor, torch.Tensor]], history: int, pair: int
+) -> list[torch.Tensor]:
+    """Folded ``(weight (in, out), bias (out,))`` layers as ``(in + 1, out)`` matrices with the
+    bias as the last row, for inputs that end in a constant 1 (see
+    :meth:`LearnedVehicleModel.rollout`). The first layer reads ``h`` pairs each followed by a
+    1: its bias sits on the first of those, zeros on the others."""
+    first_w, first_b = layers[0]
+    out = first_w.shape[1]
+    rows = []
+    for j in range(history):
+        rows.append(first_w[j * pair : (j + 1) * pair])
+        rows.append(first_b[None] if j == 0 else first_w.new_zeros(1, out))
+    augmented = [torch.cat(rows, dim=0)]
+    augmented += [torch.cat((w, b[None]), dim=0) for w, b in layers[1:]]
+    return [w.contiguous() for w in augmented]
 
 
 @torch.no_grad()

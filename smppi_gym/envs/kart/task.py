@@ -14,13 +14,15 @@ history) and the oracle twin's full plant state alike, so one cost serves both m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 import torch
 
-from smppi_gym.envs.kart.track import Course
+from smppi_gym.envs.kart.track import Course, signed_distance_at
 
 
 @dataclass(frozen=True)
@@ -49,7 +51,14 @@ class KartCostWeights:
 
 
 class KartCost:
-    """Batched running cost ``(states (K, n >= 6), actions (K, 2), t) -> (K,)``."""
+    """Batched running cost ``(states (K, n >= 6), actions (K, 2), t) -> (K,)``.
+
+    On the CPU the whole cost is one compiled pass over the K states
+    (:func:`_kart_cost_into`, numba, in float64 whatever the states' dtype), instead of some
+    forty tensor ops with four gathers for the map; on other devices it is the same formula in
+    tensor ops (:meth:`cost_tensor`). The two agree to float32 rounding (a test holds them
+    equal), except for a state within rounding of the edge or the slip limit.
+    """
 
     def __init__(
         self,
@@ -60,9 +69,37 @@ class KartCost:
         dtype: torch.dtype = torch.float32,
     ) -> None:
         self.weights = weights
-        self.cost_map = course.cost_map().to_torch(device=device, dtype=dtype)
+        cmap = course.cost_map()
+        self.cost_map = cmap.to_torch(device=device, dtype=dtype)
+        self._fused = torch.device(device).type == "cpu"
+        self._sdf, self._origin, self._resolution = cmap.sdf, cmap.origin, cmap.resolution
+        self._open_area = cmap.open_area
+        self._out: torch.Tensor | None = None
 
     def __call__(self, states: torch.Tensor, actions: torch.Tensor, t: int) -> torch.Tensor:
+        if not self._fused or states.requires_grad:
+            return self.cost_tensor(states, t)
+        w = self.weights
+        out = torch.empty(states.shape[0], dtype=states.dtype)
+        _kart_cost_into(
+            states.detach().numpy(),
+            out.numpy(),
+            w.track * w.track_discount**t * w.track_penalty,
+            self._sdf,
+            *self._origin,
+            self._resolution,
+            self._open_area,
+            w.v_ref,
+            w.speed,
+            w.slip,
+            w.slip_limit,
+            w.slip_penalty,
+            w.min_speed,
+        )
+        return out
+
+    def cost_tensor(self, states: torch.Tensor, t: int) -> torch.Tensor:
+        """The cost in tensor ops (any device; the CPU's compiled pass computes the same)."""
         w = self.weights
         x, y, v_x, v_y = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
         track = (w.track_discount**t * w.track_penalty) * self.cost_map.lookup(x, y)
@@ -70,6 +107,36 @@ class KartCost:
         sigma = -torch.atan(v_y / v_x.abs().clamp_min(w.min_speed))
         slip = sigma**2 + w.slip_penalty * (sigma.abs() > w.slip_limit).to(states.dtype)
         return w.track * track + w.speed * speed + w.slip * slip
+
+
+@numba.njit(cache=True)
+def _kart_cost_into(
+    states: np.ndarray,
+    out: np.ndarray,
+    track_weight: float,
+    sdf: np.ndarray,
+    x0: float,
+    y0: float,
+    resolution: float,
+    open_area: bool,
+    v_ref: float,
+    speed_weight: float,
+    slip_weight: float,
+    slip_limit: float,
+    slip_penalty: float,
+    min_speed: float,
+) -> None:
+    """:meth:`KartCost.cost_tensor` for each row of ``states`` ``(K, n >= 6)`` into ``out``
+    ``(K,)``; ``track_weight`` is alpha_track * discount^t * penalty."""
+    for k in range(states.shape[0]):
+        x, y, v_x, v_y = states[k, 0], states[k, 1], states[k, 3], states[k, 4]
+        off = False
+        if not open_area:
+            off = signed_distance_at(x, y, sdf, x0, y0, resolution) > 0.0
+        sigma = -math.atan(v_y / max(abs(v_x), min_speed))
+        slip = sigma * sigma + (slip_penalty if abs(sigma) > slip_limit else 0.0)
+        speed = (v_x - v_ref) * (v_x - v_ref)
+        out[k] = (track_weight if off else 0.0) + speed_weight * speed + slip_weight * slip
 
 
 class KartHistoryTask:

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -694,6 +695,42 @@ class Track:
         return CostMap(sdf, (x_lo, y_lo), resolution)
 
 
+@numba.njit(cache=True)
+def signed_distance_at(
+    x: float, y: float, sdf: FloatArray, x0: float, y0: float, resolution: float
+) -> float:
+    """:meth:`CostMap.signed_distance` at one point (m): bilinear inside the grid, the nearest
+    grid value plus the distance to it beyond, ``+inf`` for a non-finite position. Compiled, so
+    numpy callers and the kart cost's CPU kernel share this one interpolation."""
+    ny, nx = sdf.shape
+    gx, gy = (x - x0) / resolution, (y - y0) / resolution
+    # A NaN position becomes infinitely far off the grid, so it counts as off the track.
+    gx = -np.inf if np.isnan(gx) else gx
+    gy = -np.inf if np.isnan(gy) else gy
+    cx, cy = min(max(gx, 0.0), nx - 1.0), min(max(gy, 0.0), ny - 1.0)
+    i, j = min(math.floor(cx), nx - 2.0), min(math.floor(cy), ny - 2.0)
+    fx, fy = cx - i, cy - j
+    ii, jj = int(i), int(j)
+    value = (1.0 - fy) * ((1.0 - fx) * sdf[jj, ii] + fx * sdf[jj, ii + 1]) + fy * (
+        (1.0 - fx) * sdf[jj + 1, ii] + fx * sdf[jj + 1, ii + 1]
+    )
+    return value + resolution * math.hypot(gx - cx, gy - cy)
+
+
+@numba.njit(cache=True)
+def _signed_distances(
+    x: FloatArray,
+    y: FloatArray,
+    out: FloatArray,
+    sdf: FloatArray,
+    x0: float,
+    y0: float,
+    resolution: float,
+) -> None:
+    for n in range(x.shape[0]):
+        out[n] = signed_distance_at(x[n], y[n], sdf, x0, y0, resolution)
+
+
 @dataclass(frozen=True, eq=False)
 class CostMap:
     """The map M (1 outside the track, 0 inside) from a signed-distance grid.
@@ -721,22 +758,11 @@ class CostMap:
         x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
         if self.open_area:
             return np.full(x.shape, -np.inf)
-        ny, nx = self.sdf.shape
-        # A NaN position becomes infinitely far off the grid, so it counts as off the track.
-        gx, gy = (
-            np.nan_to_num((v - o) / self.resolution, nan=-np.inf, posinf=np.inf, neginf=-np.inf)
-            for v, o in ((x, self.origin[0]), (y, self.origin[1]))
+        out = np.empty(x.shape)
+        _signed_distances(
+            x.ravel(), y.ravel(), out.reshape(-1), self.sdf, *self.origin, self.resolution
         )
-        cx, cy = np.clip(gx, 0.0, nx - 1), np.clip(gy, 0.0, ny - 1)
-        i = np.minimum(np.floor(cx), nx - 2)
-        j = np.minimum(np.floor(cy), ny - 2)
-        fx, fy = cx - i, cy - j
-        flat = self.sdf.ravel()
-        k = j.astype(np.int64) * nx + i.astype(np.int64)
-        value = (1.0 - fy) * ((1.0 - fx) * flat[k] + fx * flat[k + 1]) + fy * (
-            (1.0 - fx) * flat[k + nx] + fx * flat[k + nx + 1]
-        )
-        return value + self.resolution * np.hypot(gx - cx, gy - cy)
+        return out
 
     def lookup(self, x: ArrayLike, y: ArrayLike) -> FloatArray:
         """M at world points (m): 1.0 outside the track, 0.0 inside; broadcast shape."""
