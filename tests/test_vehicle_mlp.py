@@ -131,8 +131,13 @@ def test_each_mismatch_raises_a_clear_error(tmp_path):
     with pytest.warns(UserWarning, match=r"m\.pt: trained on plant abc"):
         load_model(tmp_path / "m", plant_hash="other")
     (tmp_path / "m.pt").write_bytes(b"not a torch file")
-    with pytest.raises(ValueError, match=r"m\.pt: corrupt model weights"):
+    with pytest.raises(ValueError, match=r"m\.pt: corrupt or changed weights: its sha256"):
         load_model(tmp_path / "m")
+    meta = json.loads((tmp_path / "m.json").read_text())
+    (tmp_path / "m.json").write_text(json.dumps(meta | {"weights_sha256": None}))
+    with pytest.warns(UserWarning, match=r"m\.json: no weights_sha256"):
+        with pytest.raises(ValueError, match=r"m\.pt: corrupt model weights"):
+            load_model(tmp_path / "m")
     (tmp_path / "m.json").write_text("{broken")
     with pytest.raises(ValueError, match=r"m\.json: corrupt model metadata"):
         load_model(tmp_path / "m")
