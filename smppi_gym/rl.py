@@ -36,6 +36,7 @@ from smppi_gym.agents.sb3 import (
 )
 from smppi_gym.control.config import config_from_dict
 from smppi_gym.evaluation import run_episode
+from smppi_gym.weight_files import HASH_KEY, file_sha256
 
 EVAL_SEED = 10_000
 FINAL_EVAL_SEED = 20_000
@@ -262,6 +263,7 @@ def train(
         "env_kwargs": env_kwargs,
         "algo": algo,
         "policy_class": POLICY_CLASSES[algo],
+        HASH_KEY: file_sha256(out),
         "timesteps": int(model.num_timesteps),
         "seed": seed,
         "hyperparams": {k: v for k, v in (hyperparams or {}).items()},

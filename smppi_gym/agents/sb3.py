@@ -5,6 +5,13 @@ arguments, no optimizer or replay buffer), with a JSON metadata file beside it (
 ``.json``) written by :func:`smppi_gym.rl.train`. A full SB3 model zip (``model.save``) loads as
 well; its optimizer state is dropped.
 
+Trust and integrity: the metadata's ``weights_sha256`` (sha256 of the policy file's bytes, see
+:mod:`smppi_gym.weight_files`) is checked before the file is unpickled. Policy files are read with
+``torch.load(weights_only=True)`` and an allowlist of the classes ``policy.save`` writes; a file
+that needs more is refused unless loaded with ``trusted=True`` (``weights_only=False``). Policy
+files loaded that way, and full SB3 model zips (SB3 unpickles them with cloudpickle), are code:
+load them only from sources you trust.
+
 Action units: a policy trained with ``normalize_actions`` (the default of ``train-rl``) emits
 actions in [-1, 1] and the agent maps them linearly onto the env's box (the same map as
 gymnasium's ``RescaleAction`` used in training). Observations go to the policy unchanged, as in
@@ -20,7 +27,8 @@ The spaces check (``observation_space``, ``action_space``) catches any interface
 from __future__ import annotations
 
 import importlib
-import json
+import pickle
+import warnings
 import zipfile
 from collections.abc import Mapping
 from importlib import resources
@@ -31,6 +39,7 @@ import numpy as np
 from gymnasium import spaces
 
 from smppi_gym.agents.base import check_observation
+from smppi_gym.weight_files import check_finite_tensors, read_json_object, verify_sha256
 
 METADATA_FORMAT = "smppi_gym.sb3-policy/1"
 POLICY_SUFFIX = ".pt"
@@ -102,6 +111,60 @@ def _describe(s: Mapping[str, Any]) -> str:
     return f"Box(shape={tuple(s['shape'])}, low={low.tolist()}, high={high.tolist()})"
 
 
+_META_TYPES: dict[str, tuple[type, ...]] = {
+    "algo": (str,),
+    "policy_class": (str,),
+    "env_id": (str,),
+    "env_kwargs": (dict,),
+    "normalize_actions": (bool,),
+    "observation_space": (dict,),
+    "action_space": (dict,),
+}
+
+
+def read_policy_metadata(path: Path) -> dict[str, Any]:
+    """The metadata JSON beside the policy file ``path``, its key types checked and the
+    policy's sha256 verified against it; ``{}`` (with a warning) when there is none."""
+    meta_file = metadata_path(path)
+    if not meta_file.is_file():
+        warnings.warn(
+            f"{path}: no metadata file {meta_file}, so the policy cannot be checked for corruption",
+            UserWarning,
+            stacklevel=3,
+        )
+        return {}
+    meta = read_json_object(meta_file, "policy metadata")
+    for key, types in _META_TYPES.items():
+        if meta.get(key) is not None and not isinstance(meta[key], types):
+            raise ValueError(f"{meta_file}: {key} must be a {types[0].__name__}, got {meta[key]!r}")
+    algo = meta.get("algo")
+    if algo is not None and algo.lower() not in ALGOS:
+        raise ValueError(f"{meta_file}: algo must be one of {list(ALGOS)}, got {algo!r}")
+    box = meta.get("action_space")
+    if meta.get("normalize_actions") and box is not None:
+        for key in ("shape", "low", "high"):
+            if not isinstance(box.get(key), list):
+                raise ValueError(f"{meta_file}: action_space.{key} must be a list, got {box!r}")
+    verify_sha256(path, meta, meta_file)
+    return meta
+
+
+def _check_env_kwargs(path: Path, meta: Mapping[str, Any], env_kwargs: Mapping[str, Any]) -> None:
+    """``ValueError`` where a key of ``env_kwargs`` differs from the training env's."""
+    trained_kwargs = dict(meta.get("env_kwargs") or {})
+    differ = {
+        k: (trained_kwargs[k], env_kwargs[k])
+        for k in sorted(set(trained_kwargs) & set(env_kwargs))
+        if trained_kwargs[k] != env_kwargs[k]
+    }
+    if differ:
+        text = ", ".join(f"{k}: trained {a!r}, env {b!r}" for k, (a, b) in differ.items())
+        raise ValueError(
+            f"{path}: env kwargs differ from the training env's ({text}); build the env "
+            f"with the policy's env_kwargs {trained_kwargs}"
+        )
+
+
 class SB3Agent:
     """A stable-baselines3 policy as an :class:`~smppi_gym.agents.base.Agent`.
 
@@ -170,39 +233,35 @@ class SB3Agent:
         name: str | None = None,
         device: str = "cpu",
         env_kwargs: Mapping[str, Any] | None = None,
+        trusted: bool = False,
     ) -> SB3Agent:
         """Load a policy file (or a full SB3 model zip) and its metadata JSON.
+
+        The policy file is checked against the metadata's ``weights_sha256`` (the sha256 of its
+        bytes) before it is unpickled, and unpickled with ``weights_only=True`` and an allowlist
+        of the classes a ``policy.save`` file names (spaces, numpy arrays, torch activations and
+        optimizers, SB3 feature extractors); a file naming anything else raises ``ValueError``
+        unless ``trusted=True``, which unpickles it with ``weights_only=False``: a policy file is
+        then code, to load only from a source you trust. A full SB3 model zip is always loaded
+        by SB3's own loader, which unpickles with cloudpickle: it is trusted code too. Metadata
+        without ``weights_sha256`` (an older save) or no metadata file loads with a
+        ``UserWarning``; non-finite weights raise ``ValueError`` naming the file and tensor.
 
         ``observation_space`` and ``action_space`` are the env's; when given, a policy trained
         on other spaces raises ``ValueError`` naming the file and the mismatch. A missing file
         raises ``FileNotFoundError``; an unreadable one ``ValueError``; both name the file.
         ``env_kwargs``, the kwargs the env was built with: a key also in the metadata's
-        ``env_kwargs`` (the training env's) with another value raises ``ValueError``.
+        ``env_kwargs`` (the training env's) with another value raises ``ValueError``. A bad
+        metadata file (not UTF-8, not a JSON object, a key of the wrong type, ``algo`` and
+        ``policy_class`` that disagree) raises ``ValueError`` naming the JSON file and the key.
         """
         path = resolve_policy_path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such SB3 policy file")
-        meta: dict[str, Any] = {}
-        meta_file = metadata_path(path)
-        if meta_file.is_file():
-            try:
-                meta = json.loads(meta_file.read_text())
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{meta_file}: invalid policy metadata JSON: {err}") from err
+        meta = read_policy_metadata(path)
         if env_kwargs is not None:
-            trained_kwargs = dict(meta.get("env_kwargs") or {})
-            differ = {
-                k: (trained_kwargs[k], env_kwargs[k])
-                for k in sorted(set(trained_kwargs) & set(env_kwargs))
-                if trained_kwargs[k] != env_kwargs[k]
-            }
-            if differ:
-                text = ", ".join(f"{k}: trained {a!r}, env {b!r}" for k, (a, b) in differ.items())
-                raise ValueError(
-                    f"{path}: env kwargs differ from the training env's ({text}); build the env "
-                    f"with the policy's env_kwargs {trained_kwargs}"
-                )
-        policy = _load_policy(path, meta, device)
+            _check_env_kwargs(path, meta, env_kwargs)
+        policy = _load_policy(path, meta, device, trusted)
         trained_obs = space_summary(policy.observation_space)
         if observation_space is not None and not _same_box(
             trained_obs, space_summary(observation_space)
@@ -261,7 +320,7 @@ class SB3Agent:
         return a
 
 
-def _load_policy(path: Path, meta: Mapping[str, Any], device: str) -> Any:
+def _load_policy(path: Path, meta: Mapping[str, Any], device: str, trusted: bool) -> Any:
     """The SB3 policy in ``path``: a ``policy.save`` file or a full ``model.save`` zip."""
     try:
         with zipfile.ZipFile(path) as zf:
@@ -270,34 +329,158 @@ def _load_policy(path: Path, meta: Mapping[str, Any], device: str) -> Any:
         raise ValueError(f"{path}: not an SB3 policy file (not a zip archive: {err})") from err
     try:
         if "policy.pth" in names and "data" in names:  # a full SB3 model zip
-            algo = str(meta.get("algo", "")).lower()
-            candidates = [algo] if algo else list(ALGOS)
-            last: Exception | None = None
-            for a in candidates:
-                try:
-                    return algo_class(a).load(path, device=device).policy
-                except Exception as err:  # try the next algorithm
-                    last = err
-            raise ValueError(f"{path}: an SB3 model zip none of {candidates} could load ({last})")
-        import torch
-
-        saved = torch.load(path, map_location=device, weights_only=False)
-        if not isinstance(saved, dict) or "state_dict" not in saved or "data" not in saved:
-            raise ValueError(f"{path}: not an SB3 policy file (no state_dict and data)")
-        class_path = meta.get("policy_class") or POLICY_CLASSES.get(str(meta.get("algo")))
-        if class_path is None:
-            raise ValueError(
-                f"{path}: cannot tell the policy class; its metadata {metadata_path(path)} "
-                "needs 'policy_class' or 'algo'"
-            )
-        module, _, cls_name = str(class_path).rpartition(".")
-        policy_cls = getattr(importlib.import_module(module), cls_name)
-        policy = policy_cls(**saved["data"])
-        policy.load_state_dict(saved["state_dict"])
-        return policy.to(device)
+            policy = _load_model_zip(path, meta, device)
+        else:
+            policy_cls = _policy_class(path, meta)
+            saved = _read_policy_file(path, device, trusted)
+            check_finite_tensors(saved["state_dict"], path)
+            try:
+                policy = policy_cls(**saved["data"])
+            except TypeError as err:
+                raise ValueError(
+                    f"{path}: its saved constructor arguments do not fit "
+                    f"{policy_cls.__module__}.{policy_cls.__qualname__}, the class that 'algo' / "
+                    f"'policy_class' in {metadata_path(path)} name ({err})"
+                ) from err
+            policy.load_state_dict(saved["state_dict"])
+            policy = policy.to(device)
     except ValueError:
         raise
     except Exception as err:
         raise ValueError(
             f"{path}: corrupt or unreadable SB3 policy ({type(err).__name__}: {err})"
         ) from err
+    check_finite_tensors(policy.state_dict(), path)
+    return policy
+
+
+def _load_model_zip(path: Path, meta: Mapping[str, Any], device: str) -> Any:
+    """The policy of a full SB3 model zip (SB3's own loader, which unpickles with cloudpickle:
+    such a zip is trusted code)."""
+    algo = str(meta.get("algo", "")).lower()
+    candidates = [algo] if algo else list(ALGOS)
+    last: Exception | None = None
+    for a in candidates:
+        try:
+            return algo_class(a).load(path, device=device).policy
+        except Exception as err:  # try the next algorithm
+            last = err
+    raise ValueError(f"{path}: an SB3 model zip none of {candidates} could load ({last})")
+
+
+def _policy_class(path: Path, meta: Mapping[str, Any]) -> type:
+    """The policy class the metadata names (``policy_class``, else the ``algo``'s default),
+    checked to be a stable-baselines3 policy of that algo; ``ValueError`` naming the JSON."""
+    meta_file = metadata_path(path)
+    algo = meta.get("algo")
+    class_path = meta.get("policy_class") or POLICY_CLASSES.get(str(algo))
+    if class_path is None:
+        raise ValueError(
+            f"{path}: cannot tell the policy class; its metadata {meta_file} "
+            "needs 'policy_class' or 'algo'"
+        )
+    module, _, cls_name = str(class_path).rpartition(".")
+    # Only stable-baselines3 modules: the metadata must not make us import arbitrary code.
+    if not module.startswith("stable_baselines3."):
+        raise ValueError(
+            f"{meta_file}: policy_class must be a stable_baselines3 policy class, "
+            f"got {class_path!r}"
+        )
+    try:
+        policy_cls = getattr(importlib.import_module(module), cls_name)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"{meta_file}: policy_class {class_path!r} not found ({err})") from err
+    base_path = POLICY_CLASSES.get(str(algo), "stable_baselines3.common.policies.BasePolicy")
+    base_module, _, base_name = base_path.rpartition(".")
+    base = getattr(importlib.import_module(base_module), base_name)
+    if not (isinstance(policy_cls, type) and issubclass(policy_cls, base)):
+        raise ValueError(
+            f"{meta_file}: algo {algo!r} and policy_class {class_path!r} disagree "
+            f"(a {algo} policy is a {base_path})"
+        )
+    return policy_cls
+
+
+def _read_policy_file(path: Path, device: str, trusted: bool) -> dict[str, Any]:
+    """``{"state_dict", "data"}`` from a ``policy.save`` file: unpickled with
+    ``weights_only=True`` and an allowlist of the classes such files name, or, when
+    ``trusted``, with ``weights_only=False`` (which can run code in the file)."""
+    import torch
+
+    try:
+        if trusted:
+            saved = torch.load(path, map_location=device, weights_only=False)
+        else:
+            with torch.serialization.safe_globals(_policy_file_globals()):
+                saved = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise ValueError(
+            f"{path}: not loadable as a weights-only policy file ({_unpickler_reason(err)}); "
+            "policy files can run code when unpickled: if you trust this one, load it with "
+            "SB3Agent.load(..., trusted=True)"
+        ) from err
+    if not isinstance(saved, dict) or "state_dict" not in saved or "data" not in saved:
+        raise ValueError(f"{path}: not an SB3 policy file (no state_dict and data)")
+    if not isinstance(saved["data"], dict):
+        raise ValueError(f"{path}: not an SB3 policy file (its data is not a dict)")
+    return saved
+
+
+def _unpickler_reason(err: Exception) -> str:
+    """The line of torch's weights-only error that says what was refused (its other lines are
+    advice on ``weights_only`` that does not apply here)."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    for i, line in enumerate(lines):
+        if "WeightsUnpickler error:" in line:
+            rest = line.split("WeightsUnpickler error:", 1)[1].strip()
+            return rest or (lines[i + 1] if i + 1 < len(lines) else line)
+    return lines[-1] if lines else type(err).__name__
+
+
+def _policy_getattr(obj: Any, name: str) -> Any:
+    """The one ``getattr`` a ``policy.save`` file makes (its ``lr_schedule`` is pickled as
+    ``getattr(BasePolicy, "_dummy_schedule")``); any other lookup is refused."""
+    from stable_baselines3.common.policies import BasePolicy
+
+    if isinstance(obj, type) and issubclass(obj, BasePolicy) and name == "_dummy_schedule":
+        return getattr(obj, name)
+    raise pickle.UnpicklingError(f"getattr({obj!r}, {name!r}) is not allowed in a policy file")
+
+
+def _policy_file_globals() -> list[Any]:
+    """What a ``policy.save`` file of a Box-space SB3 policy may name: the spaces, numpy arrays
+    and random generators (a Box carries one), torch activations and optimizers, SB3 feature
+    extractors and schedules, and a restricted ``getattr``. All are data classes or
+    constructors without side effects."""
+    import numpy.random._pickle as np_pickle
+    import stable_baselines3.common.torch_layers as layers
+    import stable_baselines3.common.utils as sb3_utils
+    import torch
+    from numpy.random import bit_generator
+    from stable_baselines3.common.policies import BasePolicy
+
+    np_core = getattr(np, "_core", None) or np.core
+    found: list[Any] = [
+        spaces.Box,
+        np.ndarray,
+        np.dtype,
+        *(t for t in vars(np.dtypes).values() if isinstance(t, type) and issubclass(t, np.dtype)),
+        (np_core.multiarray._reconstruct, "numpy.core.multiarray._reconstruct"),
+        (np_core.multiarray._reconstruct, "numpy._core.multiarray._reconstruct"),
+        np.random.Generator,
+        np.random.SeedSequence,
+        *np.random.BitGenerator.__subclasses__(),
+        getattr(np_pickle, "__generator_ctor"),
+        getattr(np_pickle, "__bit_generator_ctor"),
+        getattr(bit_generator, "__pyx_unpickle_SeedSequence"),
+        BasePolicy,
+        (_policy_getattr, "builtins.getattr"),
+    ]
+    modules = (torch.nn.modules.activation, torch.optim, layers, sb3_utils)
+    bases = (torch.nn.Module, torch.optim.Optimizer, layers.BaseFeaturesExtractor)
+    schedules = ("ConstantSchedule", "FloatSchedule", "LinearSchedule")
+    for module in modules:
+        for name, obj in vars(module).items():
+            if isinstance(obj, type) and (issubclass(obj, bases) or name in schedules):
+                found.append(obj)
+    return found
