@@ -11,7 +11,7 @@ so a controller must pump energy over several swings before it can balance uprig
 | 0 | torque | -2.0 | 2.0 | N m |
 
 A finite torque outside the range is clipped (as in ``Pendulum-v1``); a non-finite one raises
-``ValueError`` and leaves the state untouched.
+``ValueError``, a non-number (``None``, a string) ``TypeError``; both leave the state untouched.
 
 ## Observation space
 
@@ -32,6 +32,7 @@ theta = 0 is upright; the observation is float32.
 
 Hanging down, theta = pi. The initial angular velocity is drawn uniformly from {-3, ..., 3} with
 ``self.np_random``, or pinned with ``reset(options={"theta_dot": v})``; ``"theta"`` pins the angle.
+Both options must be finite real numbers (int, float, numpy number; not a bool or a string).
 
 ## Episode end
 
@@ -47,6 +48,7 @@ online to become good and for the controller to hold the pendulum up for the 300
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,7 +60,12 @@ from gymnasium import spaces
 
 @dataclass(frozen=True)
 class PendulumParams:
-    """Physical constants, with gymnasium's Pendulum-v1 values."""
+    """Physical constants, with gymnasium's Pendulum-v1 values.
+
+    Each must be a finite real number (``TypeError`` for a bool or a string): ``dt``, ``mass``,
+    ``length`` and ``max_speed`` > 0, ``gravity`` and ``max_torque`` >= 0; ``ValueError`` naming
+    the field and its range otherwise. Values are stored as floats.
+    """
 
     dt: float = 0.05  # s, one env step
     gravity: float = 10.0  # m/s^2
@@ -66,6 +73,35 @@ class PendulumParams:
     length: float = 1.0  # m
     max_speed: float = 8.0  # rad/s, |theta_dot| is clipped to this
     max_torque: float = 2.0  # N m
+
+    def __post_init__(self) -> None:
+        # Every field is a real number; mass, length and dt divide or scale the dynamics, so 0,
+        # a negative or a non-finite value would give NaN or nonsense at the first step.
+        for key, (low, strict) in _PARAM_RANGES.items():
+            value = real_number(getattr(self, key), key)
+            if not (np.isfinite(value) and (value > low if strict else value >= low)):
+                bound = f"> {low}" if strict else f">= {low}"
+                raise ValueError(f"{key} must be finite and {bound}, got {getattr(self, key)!r}")
+            object.__setattr__(self, key, value)
+
+
+# (lower bound, strict) per field: gravity and max_torque may be 0 (no gravity, no motor).
+_PARAM_RANGES = {
+    "dt": (0.0, True),
+    "gravity": (0.0, False),
+    "mass": (0.0, True),
+    "length": (0.0, True),
+    "max_speed": (0.0, True),
+    "max_torque": (0.0, False),
+}
+
+
+def real_number(value: Any, name: str) -> float:
+    """``value`` as a float when it is a real number (int, float, numpy number), not a bool or a
+    string; ``TypeError`` naming ``name`` otherwise."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    return float(value)
 
 
 def angle_normalize(theta: np.ndarray | torch.Tensor | float) -> Any:
@@ -139,15 +175,14 @@ class PendulumSwingUpEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(
                 f"unknown reset option(s) {sorted(unknown)}; valid: ['theta', 'theta_dot']"
             )
+        for key, value in options.items():
+            if not np.isfinite(real_number(value, f"reset option {key!r}")):
+                raise ValueError(f"reset option {key!r} must be finite, got {value!r}")
         theta = float(options.get("theta", np.pi))
         if "theta_dot" in options:
             theta_dot = float(options["theta_dot"])
         else:
             theta_dot = float(self.np_random.integers(-3, 4))
-        if not (np.isfinite(theta) and np.isfinite(theta_dot)):
-            raise ValueError(
-                f"reset options must be finite, got theta={theta}, theta_dot={theta_dot}"
-            )
         self.state = np.array(
             [theta, np.clip(theta_dot, -self.params.max_speed, self.params.max_speed)]
         )
@@ -155,7 +190,13 @@ class PendulumSwingUpEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._obs(), self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError(
+                "action must be a number or an array of shape (1,) (torque in N m), "
+                f"got {action!r}; the state was not changed"
+            )
+        a = raw.astype(np.float64).reshape(-1)
         if a.shape != (1,):
             raise ValueError(f"action must have shape (1,) (torque in N m), got {np.shape(action)}")
         if not np.isfinite(a[0]):
