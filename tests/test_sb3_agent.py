@@ -1,3 +1,4 @@
+import hashlib
 import json
 
 import gymnasium as gym
@@ -81,6 +82,7 @@ def test_tiny_training_saves_policy_and_metadata_and_reloads(trained):
     assert meta["env_id"] == ENV_ID and meta["algo"] == "sac" and meta["timesteps"] == 300
     assert len(meta["eval_history"]) == 3  # 150, 300 and the final one
     assert np.isfinite(meta["eval"]["mean_reward"])
+    assert meta["weights_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
     saved = torch.load(path, weights_only=False)
     assert set(saved) == {"state_dict", "data"}  # the policy only: no optimizer state
     assert not any("optim" in k for k in saved["state_dict"])

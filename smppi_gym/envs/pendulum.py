@@ -62,9 +62,10 @@ from gymnasium import spaces
 class PendulumParams:
     """Physical constants, with gymnasium's Pendulum-v1 values.
 
-    Each must be a finite real number (``TypeError`` for a bool or a string): ``dt``, ``mass``,
-    ``length`` and ``max_speed`` > 0, ``gravity`` and ``max_torque`` >= 0; ``ValueError`` naming
-    the field and its range otherwise. Values are stored as floats.
+    Each must be a real number (``TypeError`` for a bool or a string) in its range of
+    :data:`PARAM_RANGES`: ``dt``, ``mass``, ``length`` and ``max_speed`` in [1e-6, 1e6],
+    ``gravity`` and ``max_torque`` in [0, 1e6]; ``ValueError`` naming the field and its range
+    otherwise (NaN and infinities included). Values are stored as floats.
     """
 
     dt: float = 0.05  # s, one env step
@@ -75,24 +76,27 @@ class PendulumParams:
     max_torque: float = 2.0  # N m
 
     def __post_init__(self) -> None:
-        # Every field is a real number; mass, length and dt divide or scale the dynamics, so 0,
-        # a negative or a non-finite value would give NaN or nonsense at the first step.
-        for key, (low, strict) in _PARAM_RANGES.items():
+        # mass, length and dt divide or scale the dynamics: 0, a negative or a non-finite value
+        # gives NaN or nonsense at the first step. The ranges are wide but bounded so that every
+        # term of a step stays finite in float64 and the spaces' bounds fit float32.
+        for key, (low, high) in PARAM_RANGES.items():
             value = real_number(getattr(self, key), key)
-            if not (np.isfinite(value) and (value > low if strict else value >= low)):
-                bound = f"> {low}" if strict else f">= {low}"
-                raise ValueError(f"{key} must be finite and {bound}, got {getattr(self, key)!r}")
+            if not low <= value <= high:  # False for NaN too
+                raise ValueError(
+                    f"{key} must be in [{low:g}, {high:g}], got {getattr(self, key)!r}"
+                )
             object.__setattr__(self, key, value)
 
 
-# (lower bound, strict) per field: gravity and max_torque may be 0 (no gravity, no motor).
-_PARAM_RANGES = {
-    "dt": (0.0, True),
-    "gravity": (0.0, False),
-    "mass": (0.0, True),
-    "length": (0.0, True),
-    "max_speed": (0.0, True),
-    "max_torque": (0.0, False),
+# [low, high] per field: gravity and max_torque may be 0 (no gravity, no motor); the others
+# must be > 0, so their lower bound is small but positive.
+PARAM_RANGES = {
+    "dt": (1e-6, 1e6),
+    "gravity": (0.0, 1e6),
+    "mass": (1e-6, 1e6),
+    "length": (1e-6, 1e6),
+    "max_speed": (1e-6, 1e6),
+    "max_torque": (0.0, 1e6),
 }
 
 
