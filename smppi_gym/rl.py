@@ -287,15 +287,21 @@ def train(
             "gymnasium": gym.__version__,
         },
     }
-    meta_file = metadata_path(out)
-    tmp_meta = meta_file.with_name(meta_file.name + ".tmp")
-    tmp_meta.write_text(json.dumps(metadata, indent=2) + "\n")
-    os.replace(tmp_meta, meta_file)
+    _write_metadata(out, metadata)
     vec.close()
     loaded = SB3Agent.load(
         out, observation_space=env_obs_space, action_space=env_act_space, name=algo
     )
     return TrainResult(policy_path=out, metadata=metadata, agent=loaded)
+
+
+def _write_metadata(policy_path: Path, metadata: dict[str, Any]) -> None:
+    """Write the policy's metadata JSON through a temporary file, so a killed run never leaves a
+    half-written one beside the policy."""
+    meta_file = metadata_path(policy_path)
+    tmp_meta = meta_file.with_name(meta_file.name + ".tmp")
+    tmp_meta.write_text(json.dumps(metadata, indent=2) + "\n")
+    os.replace(tmp_meta, meta_file)
 
 
 def train_from_preset(
