@@ -410,6 +410,11 @@ def _read_policy_file(path: Path, device: str, trusted: bool) -> dict[str, Any]:
     try:
         if trusted:
             saved = torch.load(path, map_location=device, weights_only=False)
+        elif not hasattr(torch.serialization, "safe_globals"):
+            raise ValueError(
+                f"{path}: reading a policy file without running code in it needs torch >= 2.5 "
+                f"(this is {torch.__version__}); upgrade torch, or load it with trusted=True"
+            )
         else:
             with torch.serialization.safe_globals(_policy_file_globals()):
                 saved = torch.load(path, map_location=device, weights_only=True)
@@ -464,7 +469,11 @@ def _policy_file_globals() -> list[Any]:
         spaces.Box,
         np.ndarray,
         np.dtype,
-        *(t for t in vars(np.dtypes).values() if isinstance(t, type) and issubclass(t, np.dtype)),
+        *(  # numpy >= 1.25 pickles a dtype through its class in numpy.dtypes
+            t
+            for t in vars(getattr(np, "dtypes", np)).values()
+            if isinstance(t, type) and issubclass(t, np.dtype)
+        ),
         (np_core.multiarray._reconstruct, "numpy.core.multiarray._reconstruct"),
         (np_core.multiarray._reconstruct, "numpy._core.multiarray._reconstruct"),
         np.random.Generator,
