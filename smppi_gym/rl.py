@@ -36,6 +36,7 @@ from smppi_gym.agents.sb3 import (
 )
 from smppi_gym.control.config import config_from_dict
 from smppi_gym.evaluation import run_episode
+from smppi_gym.weight_files import HASH_KEY, file_sha256
 
 EVAL_SEED = 10_000
 FINAL_EVAL_SEED = 20_000
@@ -262,6 +263,7 @@ def train(
         "env_kwargs": env_kwargs,
         "algo": algo,
         "policy_class": POLICY_CLASSES[algo],
+        HASH_KEY: file_sha256(out),
         "timesteps": int(model.num_timesteps),
         "seed": seed,
         "hyperparams": {k: v for k, v in (hyperparams or {}).items()},
@@ -285,15 +287,21 @@ def train(
             "gymnasium": gym.__version__,
         },
     }
-    meta_file = metadata_path(out)
-    tmp_meta = meta_file.with_name(meta_file.name + ".tmp")
-    tmp_meta.write_text(json.dumps(metadata, indent=2) + "\n")
-    os.replace(tmp_meta, meta_file)
+    _write_metadata(out, metadata)
     vec.close()
     loaded = SB3Agent.load(
         out, observation_space=env_obs_space, action_space=env_act_space, name=algo
     )
     return TrainResult(policy_path=out, metadata=metadata, agent=loaded)
+
+
+def _write_metadata(policy_path: Path, metadata: dict[str, Any]) -> None:
+    """Write the policy's metadata JSON through a temporary file, so a killed run never leaves a
+    half-written one beside the policy."""
+    meta_file = metadata_path(policy_path)
+    tmp_meta = meta_file.with_name(meta_file.name + ".tmp")
+    tmp_meta.write_text(json.dumps(metadata, indent=2) + "\n")
+    os.replace(tmp_meta, meta_file)
 
 
 def train_from_preset(
