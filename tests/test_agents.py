@@ -7,9 +7,12 @@ from smppi_gym.agents import Agent, MPCAgent
 from smppi_gym.agents.factory import make_mpc_agent
 from smppi_gym.evaluation import run_episode
 from smppi_gym.models import OnlineTrainer, OnlineTrainingConfig, PendulumMLP
-from smppi_gym.presets import BUILTIN_AGENT_PRESETS, load_agent_preset
+from smppi_gym.presets import agent_kind, load_agent_preset, preset_names
 
 ENV_ID = "smppi_gym/PendulumSwingUp-v0"
+MPC_PRESETS = [
+    n for n in preset_names("agents") if agent_kind(load_agent_preset(n, ENV_ID)[1]) == "mpc"
+]
 
 
 def small_agent(name="smppi", model="online_mlp", env_id=ENV_ID):
@@ -18,7 +21,7 @@ def small_agent(name="smppi", model="online_mlp", env_id=ENV_ID):
     return make_mpc_agent(env_id, table, name=name, overrides={"num_samples": 64, "horizon": 8})
 
 
-@pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
+@pytest.mark.parametrize("name", MPC_PRESETS)
 def test_every_preset_agent_conforms_to_the_protocol(name):
     agent = small_agent(name)
     assert isinstance(agent, Agent)

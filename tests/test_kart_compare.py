@@ -14,13 +14,12 @@ from smppi_gym.agents.factory import agent_env_kwargs
 from smppi_gym.agents.reference_driver import ReferenceDriver
 from smppi_gym.compare import _kart_scores, make_specs, run_comparison
 from smppi_gym.presets import (
-    BUILTIN_ENV_PRESETS,
-    BUILTIN_KART_PRESETS,
-    BUILTIN_RL_PRESETS,
     EnvPreset,
+    load_agent_preset,
     load_env_preset,
     load_toml,
     merge_env_kwargs,
+    preset_names,
     resolve_agent_table,
 )
 
@@ -93,16 +92,15 @@ def test_reference_driver_kind_builds_from_its_presets():
         make_agent("smppi_gym/PendulumSwingUp-v0", "reference_driver")
 
 
-@pytest.mark.parametrize("name", [*sorted(BUILTIN_KART_PRESETS), "sac"])
-def test_kart_agent_toml_files_match_the_builtin_fallback(name):
-    builtin = {**BUILTIN_KART_PRESETS, **BUILTIN_RL_PRESETS}[name]
+@pytest.mark.parametrize("name", ["reference_driver", "reference_driver_blind", "sac"])
+def test_kart_agent_presets_resolve_by_name_as_from_their_file(name):
     from_file = resolve_agent_table(load_toml(ROOT / "agents" / f"{name}.toml"), KART_ID, name)
-    assert from_file == resolve_agent_table(builtin, KART_ID, name)
+    assert load_agent_preset(name, KART_ID) == (name, from_file)
 
 
 @pytest.mark.parametrize("name", ["kart_validation", "kart_tiny", "kart_mpc_short"])
-def test_kart_env_presets_are_built_in(name):
-    assert name in BUILTIN_ENV_PRESETS
+def test_kart_env_presets_are_shipped(name):
+    assert name in preset_names("envs")
     assert load_env_preset(str(ROOT / "envs" / f"{name}.toml")).__dict__ | {"name": name} == (
         load_env_preset(name).__dict__
     )

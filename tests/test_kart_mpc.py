@@ -10,9 +10,12 @@ from smppi_gym.agents import MPCAgent, make_agent
 from smppi_gym.agents.factory import agent_env_kwargs, make_mpc_agent
 from smppi_gym.control import MPPI, SMPPI
 from smppi_gym.envs.kart.task import KartFullStateTask, KartHistoryTask
-from smppi_gym.presets import BUILTIN_AGENT_PRESETS, load_agent_preset
+from smppi_gym.presets import agent_kind, load_agent_preset, preset_names
 
 KART_ID = "smppi_gym/KartTrack-v0"
+MPC_PRESETS = [
+    n for n in preset_names("agents") if agent_kind(load_agent_preset(n, KART_ID)[1]) == "mpc"
+]
 SMALL = {"num_samples": 32, "horizon": 6}  # SGF needs T >= its window (5)
 ENV_KWARGS = {"scenario": "validation", "n_laps": 1}
 MODEL_ENV_KWARGS = {"learned": {}, "oracle": {"observation": "full"}}
@@ -28,7 +31,7 @@ def kart_agent(name, model="learned", cost=None, env_kwargs=None):
 
 
 @pytest.mark.parametrize("model", ["learned", "oracle"])
-@pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
+@pytest.mark.parametrize("name", MPC_PRESETS)
 def test_every_mpc_preset_drives_the_kart(name, model):
     agent, kwargs = kart_agent(name, model)
     assert isinstance(agent, MPCAgent)

@@ -7,27 +7,68 @@ import pytest
 from smppi_gym.cli import main
 from smppi_gym.control import MPPIConfig, config_from_dict
 from smppi_gym.presets import (
-    BUILTIN_AGENT_PRESETS,
-    BUILTIN_ENV_PRESETS,
+    PRESET_ROOT,
+    agent_kind,
     load_agent_preset,
     load_env_preset,
     load_toml,
+    preset_names,
     resolve_agent_table,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+AGENT_PRESETS = [
+    *("mppi", "mppi_action_cost", "mppi_sgf_control", "mppi_sgf_noise"),
+    *("smppi", "smppi_last_action", "smppi_no_omega", "smppi_offset"),
+    *("sac", "td3", "ppo", "reference_driver", "reference_driver_blind"),
+]
+ENV_PRESETS = [
+    "kart_mpc_short",
+    "kart_tiny",
+    "kart_validation",
+    "pendulum_compare",
+    "pendulum_swingup",
+]
+
+
+def test_the_package_ships_the_top_level_preset_folders():
+    assert preset_names("agents") == sorted(AGENT_PRESETS)
+    assert preset_names("envs") == sorted(ENV_PRESETS)
+    for kind in ("agents", "envs"):
+        top = sorted(p.name for p in (ROOT / kind).glob("*.toml"))
+        assert sorted(p.name for p in (PRESET_ROOT / kind).glob("*.toml")) == top
+        for name in top:  # the same bytes: the package reads the top-level files themselves
+            assert (PRESET_ROOT / kind / name).read_bytes() == (ROOT / kind / name).read_bytes()
+
+
+def test_the_wheel_globs_cover_every_preset_file():
+    from fnmatch import fnmatch
+
+    package_data = load_toml(ROOT / "pyproject.toml")["tool"]["setuptools"]["package-data"]
+    globs = package_data["smppi_gym"]
+    for kind in ("agents", "envs"):
+        for file in (PRESET_ROOT / kind).glob("*.toml"):
+            rel = file.relative_to(PRESET_ROOT.parent).as_posix()
+            assert any(fnmatch(rel, g) for g in globs), rel
+
+
 @pytest.mark.parametrize("env_id", ["smppi_gym/PendulumSwingUp-v0", "smppi_gym/KartTrack-v0"])
-@pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
-def test_agent_toml_files_match_the_builtin_fallback(name, env_id):
+@pytest.mark.parametrize("name", AGENT_PRESETS)
+def test_agent_presets_resolve_by_name_as_from_their_file(name, env_id):
     from_file = resolve_agent_table(load_toml(ROOT / "agents" / f"{name}.toml"), env_id, name)
-    builtin = resolve_agent_table(BUILTIN_AGENT_PRESETS[name], env_id, name)
-    assert from_file == builtin
+    assert load_agent_preset(name, env_id) == (name, from_file)
+    if agent_kind(from_file) == "mpc":  # the controller fields are valid config fields
+        from smppi_gym.control import SMPPIConfig
+
+        config_from_dict(
+            MPPIConfig if from_file["controller"] == "mppi" else SMPPIConfig, from_file["config"]
+        )
 
 
-@pytest.mark.parametrize("name", sorted(BUILTIN_ENV_PRESETS))
-def test_env_toml_files_match_the_builtin_fallback(name):
+@pytest.mark.parametrize("name", ENV_PRESETS)
+def test_env_presets_load_by_name_as_from_their_file(name):
     assert load_env_preset(str(ROOT / "envs" / f"{name}.toml")).__dict__ | {"name": name} == (
         load_env_preset(name).__dict__
     )

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -38,7 +40,7 @@ def make_mpc_agent(
     built by :func:`make_kart_mpc_agent` from ``env_kwargs`` (the env's course and friction).
     ``overrides`` replace controller config fields (used by tuning grids and quick runs).
     """
-    from smppi_gym.presets import KART_ID
+    KART_ID = "smppi_gym/KartTrack-v0"
 
     if env_id == KART_ID:
         return make_kart_mpc_agent(
@@ -276,53 +278,91 @@ def make_reference_driver(
     return driver
 
 
+@dataclass(frozen=True)
+class AgentRequest:
+    """What an agent builder of :data:`smppi_gym.presets.AGENT_KINDS` gets: the env id, the
+    resolved table, the agent's name, the kwargs of the env it acts in and, where the caller
+    already built that env, its ``(observation_space, action_space)``."""
+
+    env_id: str
+    table: dict[str, Any]
+    name: str
+    env_kwargs: dict[str, Any]
+    spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None
+
+
+def build_mpc_agent(request: AgentRequest) -> Agent:
+    return make_mpc_agent(
+        request.env_id, request.table, name=request.name, env_kwargs=request.env_kwargs
+    )
+
+
+def build_reference_driver(request: AgentRequest) -> Agent:
+    return make_reference_driver(
+        request.env_id, request.table, name=request.name, env_kwargs=request.env_kwargs
+    )
+
+
+def build_python_agent(request: AgentRequest) -> Agent:
+    """``entry_point(env_id=..., name=..., **kwargs)`` must return an :class:`Agent`."""
+    table, name = request.table, request.name
+    module, _, func = str(table["entry_point"]).partition(":")
+    if not module or not func:
+        raise ValueError(
+            f"{name}: entry_point must be 'module:function', got {table['entry_point']!r}"
+        )
+    factory = getattr(importlib.import_module(module), func)
+    agent = factory(env_id=request.env_id, name=name, **dict(table.get("kwargs", {})))
+    if not isinstance(agent, Agent):
+        raise ValueError(f"{name}: {table['entry_point']} did not return an Agent")
+    return agent
+
+
+def build_sb3_agent(request: AgentRequest) -> Agent:
+    """An :class:`~smppi_gym.agents.sb3.SB3Agent` from the table's ``policy`` file. Its spaces
+    are the request's; without them (a caller that has not built the env) one env is built from
+    ``env_kwargs`` to read them, since only the env knows its spaces."""
+    from smppi_gym.agents.sb3 import SB3Agent
+
+    table, env_id = request.table, request.env_id
+    if "policy" not in table:
+        raise ValueError(
+            f"{request.name}: no policy for {env_id}; train one with `smppi-gym train-rl --env "
+            f"{env_id} --algo {table['algo']}` and set policy = '<path>' in the preset's "
+            f'["{env_id}"] table'
+        )
+    spaces = request.spaces
+    if spaces is None:
+        env = gym.make(env_id, **request.env_kwargs)
+        spaces = (env.observation_space, env.action_space)
+        env.close()
+    return SB3Agent.load(
+        table["policy"],
+        observation_space=spaces[0],
+        action_space=spaces[1],
+        name=request.name,
+        env_kwargs=request.env_kwargs,
+    )
+
+
 def make_agent_from_table(
     env_id: str,
     table: dict[str, Any],
     *,
     name: str = "agent",
     env_kwargs: dict[str, Any] | None = None,
+    spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None,
 ) -> Agent:
-    """An agent of any kind from a resolved preset table (see :func:`make_agent`)."""
-    from smppi_gym.presets import agent_kind
+    """An agent of any kind from a resolved preset table (see :func:`make_agent`), built by its
+    kind's builder in :data:`smppi_gym.presets.AGENT_KINDS`. ``spaces`` are the
+    ``(observation_space, action_space)`` of the env the agent acts in, where already built."""
+    from smppi_gym.presets import AGENT_KINDS, agent_kind
 
-    kind = agent_kind(table, name)
-    if kind == "mpc":
-        return make_mpc_agent(env_id, table, name=name, env_kwargs=env_kwargs)
-    if kind == "reference_driver":
-        return make_reference_driver(env_id, table, name=name, env_kwargs=env_kwargs)
-    if kind == "python":
-        module, _, func = str(table["entry_point"]).partition(":")
-        if not module or not func:
-            raise ValueError(
-                f"{name}: entry_point must be 'module:function', got {table['entry_point']!r}"
-            )
-        factory = getattr(importlib.import_module(module), func)
-        agent = factory(env_id=env_id, name=name, **dict(table.get("kwargs", {})))
-        if not isinstance(agent, Agent):
-            raise ValueError(f"{name}: {table['entry_point']} did not return an Agent")
-        return agent
-    import gymnasium as gym
-
-    from smppi_gym.agents.sb3 import SB3Agent
-
-    if "policy" not in table:
-        raise ValueError(
-            f"{name}: no policy for {env_id}; train one with `smppi-gym train-rl --env {env_id} "
-            f"--algo {table['algo']}` and set policy = '<path>' in the preset's "
-            f'["{env_id}"] table'
-        )
-    probe = gym.make(env_id, **(env_kwargs or {}))
-    try:
-        return SB3Agent.load(
-            table["policy"],
-            observation_space=probe.observation_space,
-            action_space=probe.action_space,
-            name=name,
-            env_kwargs=env_kwargs or {},
-        )
-    finally:
-        probe.close()
+    module, _, func = AGENT_KINDS[agent_kind(table, name)].builder.partition(":")
+    builder = getattr(importlib.import_module(module), func)
+    request = AgentRequest(env_id, table, name, dict(env_kwargs or {}), spaces)
+    agent: Agent = builder(request)
+    return agent
 
 
 def make_agent(
