@@ -66,7 +66,7 @@ AGENT_KINDS: dict[str, AgentKind] = {
     "reference_driver": AgentKind(
         ("kind", "label", "friction_aware", "v_max", "kwargs", "env_kwargs"),
         (),
-        "smppi_gym.agents.factory:build_reference_driver",
+        "smppi_gym.suites.kart:build_reference_driver",
     ),
 }
 """Every agent kind (see :func:`agent_kind` for how a table names its kind)."""
@@ -89,11 +89,12 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: invalid TOML: {err}") from err
 
 
-def _merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` updated by ``update``, sub-tables merged key by key (copies; inputs untouched)."""
     out = copy.deepcopy(base)
     for key, value in update.items():
         if isinstance(value, Mapping) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = copy.deepcopy(value)
     return out
@@ -104,7 +105,7 @@ def resolve_agent_table(preset: Mapping[str, Any], env_id: str, source: str) -> 
     against its kind's keys (:data:`AGENT_KINDS`)."""
     if "default" not in preset:
         raise ValueError(f"{source}: an agent preset needs a [default] table")
-    table = _merge(dict(preset["default"]), preset.get(env_id, {}))
+    table = merge_tables(dict(preset["default"]), preset.get(env_id, {}))
     where = f"{source} [{env_id}]"
     kind = AGENT_KINDS[agent_kind(table, where)]
     _check_keys(table, kind.keys, where)

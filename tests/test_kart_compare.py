@@ -3,6 +3,7 @@ shipped SAC policy."""
 
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -12,7 +13,7 @@ import smppi_gym  # noqa: F401
 from smppi_gym.agents import make_agent
 from smppi_gym.agents.factory import agent_env_kwargs
 from smppi_gym.agents.reference_driver import ReferenceDriver
-from smppi_gym.compare import _kart_scores, make_specs, run_comparison
+from smppi_gym.compare import make_specs, run_comparison
 from smppi_gym.presets import (
     EnvPreset,
     load_agent_preset,
@@ -22,6 +23,7 @@ from smppi_gym.presets import (
     preset_names,
     resolve_agent_table,
 )
+from smppi_gym.suites.kart import score as kart_score
 
 KART_ID = "smppi_gym/KartTrack-v0"
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,13 +69,13 @@ def test_kart_scorer_reads_a_lap_summary():
         "min_speed": 6.4,
         "max_slip": math.radians(10.0),
     }
-    scores = _kart_scores({"env_summary": summary})
+    scores = kart_score(SimpleNamespace(env_summary=summary))
     assert list(scores) == SCORE_COLUMNS
     assert scores["laps"] == 1 and scores["resets"] == 2 and scores["lap_time_mean_s"] == 98.5
     assert scores["C2_s"] == 6.3 and math.isnan(scores["C3_s"]) and math.isnan(scores["C6_s"])
     assert scores["max_slip_deg"] == pytest.approx(10.0)
     with pytest.raises(ValueError, match="episode summary"):
-        _kart_scores({})
+        kart_score(SimpleNamespace(env_summary=None))
 
 
 def test_reference_driver_kind_builds_from_its_presets():

@@ -28,11 +28,10 @@ from smppi_gym.agents.factory import make_mpc_agent
 from smppi_gym.evaluation import run_episode
 from smppi_gym.metrics import mean_abs_diff, smoothness_sm, total_variation
 from smppi_gym.presets import EnvPreset, load_agent_preset
+from smppi_gym.suites.pendulum import success_step
 
 REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
 EXTRA_METHODS = ("smppi_no_omega", "smppi_offset", "smppi_last_action")
-SUCCESS_COST = 0.1
-SUCCESS_WINDOW = 300
 ITERATION_STEPS = 20
 
 # The fair tuning grid, the same for every method: a noise standard-deviation multiplier
@@ -71,18 +70,6 @@ class EpisodeResult:
     smoothness_sm: float
     act_ms_median: float
     overrides: str
-
-
-def success_step(
-    costs: np.ndarray, threshold: float = SUCCESS_COST, window: int = SUCCESS_WINDOW
-) -> int:
-    """First step of the first run of ``window`` consecutive costs below ``threshold``, or -1."""
-    below = np.asarray(costs) < threshold
-    if len(below) < window:
-        return -1
-    runs = np.convolve(below.astype(np.int64), np.ones(window, dtype=np.int64), mode="valid")
-    hits = np.flatnonzero(runs == window)
-    return int(hits[0]) if len(hits) else -1
 
 
 def apply_grid_point(table: dict[str, Any], point: dict[str, float]) -> dict[str, Any]:

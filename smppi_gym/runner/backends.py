@@ -1,0 +1,241 @@
+"""Backends: each runs episode specs and calls ``done(spec, episode)`` or ``failed(spec,
+message)`` per episode; :func:`run_episodes` adds resuming from per-episode files and progress.
+
+``local`` runs episodes in spawned processes with one torch thread each (in-process when
+``workers <= 1``); ``ray`` runs them as Ray tasks on a local instance bound to 127.0.0.1
+(dashboard and usage statistics off) or on an existing cluster (``address``). The episode
+function is the same, so both give the same numbers for the same seeds. A failing episode is
+reported with its id and does not stop the others; a worker process that dies is retried in
+isolation so that only the episode that kills it fails.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from smppi_gym.runner.episodes import (
+    EpisodeResult,
+    finished_episode,
+    load_episode,
+    run_spec,
+    save_episode,
+)
+from smppi_gym.runner.specs import EpisodeSpec
+
+BACKENDS = ("local", "ray")
+
+Done = Callable[[EpisodeSpec, EpisodeResult], None]
+Failed = Callable[[EpisodeSpec, str], None]
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_serial(specs: Sequence[EpisodeSpec], done: Done, failed: Failed) -> None:
+    for spec in specs:
+        try:
+            episode = run_spec(spec)
+        except Exception as err:
+            failed(spec, f"{type(err).__name__}: {err}")
+        else:
+            done(spec, episode)
+
+
+def run_local(specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Failed) -> None:
+    """Spawned worker processes (one torch thread each). A process that dies breaks the pool:
+    the episodes then in flight are rerun one per fresh process (so only the culprit fails) and
+    the queued ones go to a fresh pool."""
+    import multiprocessing as mp
+
+    if workers <= 1:
+        run_serial(specs, done, failed)
+        return
+    ctx = mp.get_context("spawn")
+    in_flight: list[EpisodeSpec] = []
+    queued: list[EpisodeSpec] = []
+    pool = ProcessPoolExecutor(min(workers, len(specs)), mp_context=ctx, initializer=_init_worker)
+    try:
+        futures: dict[Future[EpisodeResult], EpisodeSpec] = {
+            pool.submit(run_spec, s): s for s in specs
+        }
+        pending: set[Future[EpisodeResult]] = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in finished:
+                spec = futures[fut]
+                try:
+                    episode = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    in_flight.append(spec)
+                except Exception as err:
+                    failed(spec, f"{type(err).__name__}: {err}")
+                else:
+                    done(spec, episode)
+            if broken:  # the rest fail with BrokenProcessPool too; split running from queued
+                for fut in pending:
+                    (in_flight if fut.running() or fut.done() else queued).append(futures[fut])
+                pending = set()
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True, cancel_futures=True)
+    for spec in in_flight:  # isolate: one process per episode that was running
+        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker) as single:
+            try:
+                episode = single.submit(run_spec, spec).result()
+            except BrokenProcessPool:
+                failed(spec, "the worker process died (killed or crashed) running this episode")
+            except Exception as err:
+                failed(spec, f"{type(err).__name__}: {err}")
+            else:
+                done(spec, episode)
+    if queued:
+        run_local(queued, workers, done, failed)
+
+
+LOOPBACK_ENV = {
+    "RAY_USAGE_STATS_ENABLED": "0",
+    # Ray (2.61) turns a node IP of 127.0.0.1 into the host's routable address and binds its gRPC
+    # servers there (or on ::) unless it believes it runs single-node, as on macOS/Windows.
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+}
+
+
+def ray_init_kwargs(address: str | None, workers: int) -> dict[str, Any]:
+    """``ray.init`` arguments: a local instance bound to loopback, or an existing cluster.
+
+    For a local instance this also sets :data:`LOOPBACK_ENV` (inherited by Ray's processes),
+    so call it before ``ray.init``.
+    """
+    kwargs: dict[str, Any] = {
+        "address": address,
+        "include_dashboard": False,
+        "log_to_driver": False,
+    }
+    if address is None:
+        os.environ.update(LOOPBACK_ENV)
+        try:  # read at call time by ray._private.services.get_node_ip_address
+            from ray._private import ray_constants
+
+            ray_constants.ENABLE_RAY_CLUSTER = False
+        except (ImportError, AttributeError):  # pragma: no cover - other Ray versions
+            pass
+        kwargs.update(num_cpus=max(1, workers), _node_ip_address="127.0.0.1")
+    return kwargs
+
+
+def run_ray(
+    specs: Sequence[EpisodeSpec],
+    workers: int,
+    done: Done,
+    failed: Failed,
+    address: str | None = None,
+) -> None:
+    """Episodes as Ray tasks (``num_cpus=1`` each, no retries). Starts (and stops) a local
+    instance bound to 127.0.0.1 unless Ray is already initialised or ``address`` is given; a
+    remote cluster needs smppi-gym installed on its nodes."""
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    if address is None:
+        os.environ.update(LOOPBACK_ENV)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    package_root = str(Path(__file__).resolve().parent.parent.parent)
+    paths = os.environ.get("PYTHONPATH", "").split(os.pathsep)
+    if package_root not in paths:  # local workers inherit this: they find smppi_gym
+        os.environ["PYTHONPATH"] = os.pathsep.join([package_root, *[p for p in paths if p]])
+    try:
+        import ray
+    except ImportError as err:
+        raise ValueError(
+            "the ray backend needs Ray: pip install 'smppi-gym[ray]' (or pip install ray)"
+        ) from err
+    started = not ray.is_initialized()
+    if started:
+        ray.init(**ray_init_kwargs(address, workers))
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_spec)
+        refs = {remote.remote(s): s for s in specs}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                spec = refs.pop(ref)
+                try:
+                    episode = ray.get(ref)
+                except Exception as err:
+                    cause = getattr(err, "cause", None) or err
+                    failed(spec, f"{type(cause).__name__}: {cause}")
+                else:
+                    done(spec, episode)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_episodes(
+    specs: Sequence[EpisodeSpec],
+    folder: Path,
+    *,
+    backend: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    progress: bool = True,
+) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
+    """Run the specs not yet finished in ``folder`` (each episode saved there as it finishes,
+    so a rerun skips it) on ``backend``. Returns the finished episodes in spec order, the
+    failures (``episode_id``, ``error``) and how many episodes this call ran."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address needs --backend ray")
+    folder.mkdir(parents=True, exist_ok=True)
+    episodes: dict[str, EpisodeResult] = {}
+    for spec in specs:
+        ep = finished_episode(folder, spec)
+        if ep is not None:
+            episodes[spec.episode_id] = ep
+    todo = [s for s in specs if s.episode_id not in episodes]
+    failures: list[dict[str, str]] = []
+    start = time.perf_counter()
+    count = [0]
+
+    def done(spec: EpisodeSpec, episode: EpisodeResult) -> None:
+        save_episode(folder, episode)
+        episodes[spec.episode_id] = load_episode(folder / f"{spec.episode_id}.npz")
+        count[0] += 1
+        if progress:
+            costs = np.asarray(episode.costs)
+            extra = "".join(f" {k}={v:g}" for k, v in episode.scores.items())
+            print(
+                f"[{count[0]}/{len(todo)} {time.perf_counter() - start:5.0f}s] "
+                f"{spec.episode_id:28s} cost={costs.sum():.1f}{extra}",
+                flush=True,
+            )
+
+    def failed(spec: EpisodeSpec, message: str) -> None:
+        failures.append({"episode_id": spec.episode_id, "error": message})
+        count[0] += 1
+        print(f"[{count[0]}/{len(todo)}] FAILED {spec.episode_id}: {message}", file=sys.stderr)
+
+    if progress and len(todo) < len(specs):
+        print(f"skipping {len(specs) - len(todo)} finished episode(s) found in {folder}")
+    if todo:
+        if backend == "ray":
+            run_ray(todo, workers, done, failed, address)
+        else:
+            run_local(todo, workers, done, failed)
+    finished = [episodes[s.episode_id] for s in specs if s.episode_id in episodes]
+    return finished, failures, len(todo) - len(failures)

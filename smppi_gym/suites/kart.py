@@ -1,0 +1,196 @@
+"""The KartTrack suite: MPC through the learned or the oracle model on the paper's cost, the
+reference-driver agent kind, the lap and corner scores, their table columns and the trajectory
+and corner figures. Everything is built from the env kwargs' :class:`KartScenario`
+(:func:`~smppi_gym.envs.kart.scenario.scenario_from_env_kwargs`), never from a probe env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from smppi_gym.suites.base import AgentRequest, MPCParts, MPCRequest, Suite, register_suite
+from smppi_gym.suites.kart_figures import CORNERS, figures
+
+KART_ID = "smppi_gym/KartTrack-v0"
+MODEL_OBSERVATION = {"learned": "paper", "oracle": "full"}
+"""The KartTrack observation each kart model plans from."""
+
+
+def _check_interface(model_kind: str, kwargs: dict[str, Any], name: str) -> None:
+    """The env must give the model's observation and physical actions."""
+    if model_kind not in MODEL_OBSERVATION:
+        raise ValueError(
+            f"{name}: on {KART_ID} model must be one of {list(MODEL_OBSERVATION)}, "
+            f"got {model_kind!r}"
+        )
+    want = MODEL_OBSERVATION[model_kind]
+    observation = kwargs.get("observation", "paper")
+    if observation != want:
+        hint = (
+            ' (add env_kwargs = {observation = "full"} to the preset\'s kart table)'
+            if want == "full"
+            else ""
+        )
+        raise ValueError(
+            f"{name}: model {model_kind!r} plans from the {want!r} observation, but the env "
+            f"kwargs ask for observation={observation!r}{hint}"
+        )
+    if kwargs.get("normalize_actions", False):
+        raise ValueError(
+            f"{name}: MPC on {KART_ID} needs physical actions (normalize_actions=False)"
+        )
+
+
+def _check_config(kind: str, values: dict[str, Any], params: Any, name: str) -> None:
+    """Action bounds inside the env's box (``VehicleParams.action_low/high``); SMPPI's dt equal
+    to the control step."""
+    low = np.broadcast_to(np.asarray(values.get("action_low", -np.inf), np.float64), (2,))
+    high = np.broadcast_to(np.asarray(values.get("action_high", np.inf), np.float64), (2,))
+    env_low, env_high = np.asarray(params.action_low), np.asarray(params.action_high)
+    if np.any(low < env_low - 1e-9) or np.any(high > env_high + 1e-9):
+        raise ValueError(
+            f"{name}: action bounds {low.tolist()}..{high.tolist()} must lie inside the env's "
+            f"action box {env_low.tolist()}..{env_high.tolist()} (VehicleParams.action_low/high)"
+        )
+    if kind == "smppi":
+        dt = float(values.get("dt", 1.0))
+        if abs(dt - params.control_dt) > 1e-9:
+            raise ValueError(
+                f"{name}: SMPPI's dt ({dt} s) must be the env's control step "
+                f"({params.control_dt} s); rescale per-step values instead (see SMPPIConfig.dt)"
+            )
+
+
+def mpc_parts(request: MPCRequest) -> MPCParts:
+    """The paper's cost on the scenario's course, planning through the table's ``model``:
+
+    - ``"learned"`` (default): the shipped history MLP
+      (:class:`~smppi_gym.models.vehicle_mlp.LearnedVehicleModel`) with
+      :class:`~smppi_gym.envs.kart.task.KartHistoryTask`, from the ``paper`` observation;
+    - ``"oracle"``: :class:`~smppi_gym.envs.kart.oracle.OracleKartModel` (the plant's twin under
+      the scenario's friction) with :class:`~smppi_gym.envs.kart.task.KartFullStateTask`, from
+      the ``full`` observation (the preset adds ``env_kwargs = {observation = "full"}``).
+
+    The env kwargs must ask for the model's observation and physical actions; the table's
+    ``cost`` sub-table sets :class:`~smppi_gym.envs.kart.task.KartCostWeights` fields; the
+    config's action bounds must lie inside the env's action box and SMPPI's ``dt`` must be the
+    control step (a plan step is a control step). Bad input raises ``ValueError``.
+    """
+    from smppi_gym.control.config import config_from_dict
+    from smppi_gym.envs.kart.oracle import OracleKartModel
+    from smppi_gym.envs.kart.scenario import scenario_from_env_kwargs
+    from smppi_gym.envs.kart.task import KartCost, KartCostWeights, KartFullStateTask
+
+    name, table = request.name, request.table
+    model_kind = table.get("model", "learned")
+    _check_interface(model_kind, request.env_kwargs, name)
+    weights = config_from_dict(KartCostWeights, table.get("cost", {}), source=f"{name}.cost")
+    scenario = scenario_from_env_kwargs(request.env_kwargs)
+    _check_config(request.controller, request.values, scenario.params, name)
+    cost = KartCost(scenario.course, weights, device=request.device, dtype=request.dtype)
+    if model_kind == "learned":
+        return _learned_parts(request, scenario.params, cost)
+    oracle = OracleKartModel(
+        scenario.course,
+        scenario.friction,
+        scenario.params,
+        device=request.device,
+        dtype=request.dtype,
+    )
+    return MPCParts(KartFullStateTask(), oracle.step, cost)
+
+
+def _learned_parts(request: MPCRequest, params: Any, cost: Any) -> MPCParts:
+    """The shipped history MLP (trained on this plant, at this control step) and its task."""
+    from smppi_gym.envs.kart.task import KartHistoryTask
+    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
+    from smppi_gym.models.vehicle_training import load_default_vehicle_model
+
+    net, meta = load_default_vehicle_model(plant=params.plant_hash())
+    if abs(meta.dt - params.control_dt) > 1e-9:
+        raise ValueError(
+            f"{request.name}: the shipped vehicle model steps {meta.dt} s, "
+            f"the env {params.control_dt} s"
+        )
+    learned = LearnedVehicleModel(net, dt=meta.dt, device=request.device, dtype=request.dtype)
+    return MPCParts(KartHistoryTask(learned.history, dt=params.control_dt), learned.step, cost)
+
+
+def build_reference_driver(request: AgentRequest) -> Any:
+    """The :class:`~smppi_gym.agents.reference_driver.ReferenceDriver` from a table with
+    ``kind = "reference_driver"``, ``friction_aware`` (default true), ``v_max`` (m/s, default
+    40 km/h) and optional ``kwargs`` (its other constructor arguments). It drives the course and
+    friction of the scenario of ``env_kwargs``, which must keep the ``paper`` observation and
+    physical actions."""
+    from smppi_gym.agents.reference_driver import ReferenceDriver
+    from smppi_gym.envs.kart.scenario import scenario_from_env_kwargs
+
+    name, table, kwargs = request.name, request.table, request.env_kwargs
+    if request.env_id != KART_ID:
+        raise ValueError(
+            f"{name}: the reference driver drives KartTrack envs, not {request.env_id}"
+        )
+    if kwargs.get("observation", "paper") != "paper" or kwargs.get("normalize_actions", False):
+        raise ValueError(
+            f"{name}: the reference driver needs observation='paper' and physical actions "
+            f"(normalize_actions=False); the env kwargs are {kwargs}"
+        )
+    scenario = scenario_from_env_kwargs(kwargs)
+    driver = ReferenceDriver(
+        scenario.course,
+        scenario.friction,
+        friction_aware=bool(table.get("friction_aware", True)),
+        v_max=float(table.get("v_max", 40.0 / 3.6)),
+        params=scenario.params,
+        **dict(table.get("kwargs", {})),
+    )
+    driver.name = name
+    return driver
+
+
+def _nan_if_none(value: Any) -> float:
+    return float("nan") if value is None else float(value)
+
+
+def score(episode: Any) -> dict[str, float]:
+    """Laps, mean lap time, resets, mean traversal time of C1..C6 (NaN: none completed), the
+    slowest completed corner's minimum speed and the max |slip angle|, from the env's
+    :meth:`~smppi_gym.envs.kart.env.KartTrackEnv.episode_summary` (``episode.env_summary``, its
+    corner keys as strings after the JSON round trip)."""
+    summary = episode.env_summary
+    if not summary:
+        raise ValueError("a KartTrack episode needs the env's episode summary ('env_summary')")
+    corners = {str(k): v for k, v in summary["corner_times"].items()}
+    scores = {
+        "laps": float(summary["laps"]),
+        "lap_time_mean_s": _nan_if_none(summary["mean_lap_time"]),
+        "resets": float(summary["resets"]),
+    }
+    for c in CORNERS:
+        scores[f"C{c}_s"] = _nan_if_none(corners.get(str(c)))
+    scores["min_speed_mps"] = _nan_if_none(summary["min_speed"])
+    scores["max_slip_deg"] = float(np.degrees(summary["max_slip"]))
+    return scores
+
+
+TABLE_COLUMNS = (
+    ("laps", "laps", 1),
+    ("lap time s", "lap_time_mean_s", 2),
+    ("resets", "resets", 1),
+    *[(f"C{c} s", f"C{c}_s", 2) for c in CORNERS],
+    ("min corner speed m/s", "min_speed_mps", 2),
+    ("max slip deg", "max_slip_deg", 1),
+)
+
+
+SUITE = register_suite(
+    Suite(
+        env_ids=(KART_ID,),
+        mpc_parts=mpc_parts,
+        score=score,
+        table_columns=TABLE_COLUMNS,
+        figures=figures,
+        default_agents=("mppi", "smppi", "sac"),
+    )
+)
