@@ -10,6 +10,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+TRAIN_RL_ENV_PRESET = "pendulum_swingup"
 QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
 
 
@@ -66,8 +67,11 @@ def _train_rl(args: argparse.Namespace) -> int:
     from smppi_gym.rl import train_from_preset
 
     torch.set_num_threads(args.threads)
+    from smppi_gym.presets import load_env_preset
+
+    env_id = args.env or load_env_preset(TRAIN_RL_ENV_PRESET).env_id
     result = train_from_preset(
-        args.env,
+        env_id,
         args.preset or args.algo,
         timesteps=args.timesteps,
         seed=args.seed,
@@ -111,7 +115,9 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _collect_data(args: argparse.Namespace) -> int:
-    from smppi_gym.models import vehicle_data as data
+    from smppi_gym.envs.kart.vehicle import VehicleParams
+    from smppi_gym.models.vehicle_data import save_segments
+    from smppi_gym.studies import vehicle_data as data
 
     start = time.perf_counter()
     mu_values = args.mu or list(data.TRAINING_MU)
@@ -125,13 +131,13 @@ def _collect_data(args: argparse.Namespace) -> int:
     validation = data.collect_validation(duration=args.duration, seed=args.seed)
     out = Path(args.out)
     common = {
-        "plant_hash": data.plant_hash(),
+        "plant_hash": VehicleParams().plant_hash(),
         "seed": args.seed,
         "duration_s": args.duration,
         "highspeed": args.highspeed,
     }
-    train_path = data.save_segments(out / "vehicle_train.npz", train, kind="train", **common)
-    val_path = data.save_segments(
+    train_path = save_segments(out / "vehicle_train.npz", train, kind="train", **common)
+    val_path = save_segments(
         out / "vehicle_validation.npz", validation, kind="validation", **common
     )
     steps = sum(len(s.actions) for s in train)
@@ -205,7 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="train a stable-baselines3 agent (SAC, TD3, PPO) from an agent preset",
         description="Train an SB3 agent; saves the policy (no optimizer state) and JSON metadata.",
     )
-    t.add_argument("--env", default="smppi_gym/PendulumSwingUp-v0", help="env id")
+    t.add_argument(
+        "--env", help=f"env id (default: the env of the env preset {TRAIN_RL_ENV_PRESET!r})"
+    )
     t.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo"])
     t.add_argument("--preset", help="agent preset name or .toml path (default: the algo's)")
     t.add_argument("--timesteps", type=int, help="override the preset's training timesteps")

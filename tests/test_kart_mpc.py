@@ -119,3 +119,35 @@ def test_cost_table_reaches_the_cost_and_history_restarts_after_an_off_track_res
     state = task.state_from(obs, dict(info, off_track=True))  # put back at the start
     assert task._pairs == []
     np.testing.assert_allclose(state[6:], [*obs[:3], 0.0, obs[0]])  # filler: the current state
+
+
+def _drive_kart_agent(name, steps):
+    agent, kwargs = kart_agent(name)
+    env = gym.make(KART_ID, **kwargs)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(agent.act(obs, info))
+    env.close()
+    return agent, obs, info
+
+
+@pytest.mark.parametrize("name", ["mppi", "smppi"])
+def test_an_off_track_reset_restarts_the_plan_but_not_the_generator(name):
+    agent, obs, info = _drive_kart_agent(name, 5)
+    twin, _, _ = _drive_kart_agent(name, 5)
+    draws = agent.controller.generator.get_state()
+
+    def fresh(generator_state=None):
+        """A just-reset agent (empty plan and history), optionally drawing like ``agent``."""
+        other, _ = kart_agent(name)
+        other.reset(seed=0)
+        if generator_state is not None:
+            other.controller.generator.set_state(generator_state)
+        return other
+
+    reset_info = dict(info, off_track=True)
+    after = agent.act(obs, reset_info)
+    np.testing.assert_array_equal(after, fresh(draws).act(obs, reset_info))
+    assert not np.array_equal(after, fresh().act(obs, reset_info))  # the generator ran on
+    assert not np.array_equal(twin.act(obs, info), after)  # without the flag the plan carries

@@ -1,13 +1,8 @@
 import numpy as np
 import pytest
 
-from smppi_gym.models.vehicle_data import (
-    collect,
-    collect_validation,
-    load_segments,
-    plant_hash,
-    save_segments,
-)
+from smppi_gym.envs.kart.vehicle import VehicleParams
+from smppi_gym.models.vehicle_data import load_segments, save_segments
 from smppi_gym.models.vehicle_training import (
     held_out_segments,
     load_default_vehicle_model,
@@ -15,6 +10,7 @@ from smppi_gym.models.vehicle_training import (
     rollout_errors,
     split_windows,
 )
+from smppi_gym.studies.vehicle_data import collect, collect_validation
 
 SMALL = {
     "mu_values": [0.6],
@@ -48,9 +44,9 @@ def test_manoeuvres_cover_what_the_paper_asks():
 
 def test_save_load_round_trip_and_corrupt_file(tmp_path):
     segs = collect(progress=False, **SMALL)
-    path = save_segments(tmp_path / "d.npz", segs, plant_hash=plant_hash(), seed=0)
+    path = save_segments(tmp_path / "d.npz", segs, plant_hash=VehicleParams().plant_hash(), seed=0)
     loaded, meta = load_segments(path)
-    assert meta["plant_hash"] == plant_hash()
+    assert meta["plant_hash"] == VehicleParams().plant_hash()
     for a, b in zip(segs, loaded, strict=True):
         np.testing.assert_array_equal(a.states, b.states)
         np.testing.assert_array_equal(a.poses, b.poses)
@@ -72,7 +68,7 @@ def test_split_is_chronological_per_segment():
 
 
 def test_shipped_model_beats_constant_velocity_on_validation_by_a_wide_margin():
-    net, meta = load_default_vehicle_model(plant=plant_hash())
+    net, meta = load_default_vehicle_model(plant=VehicleParams().plant_hash())
     validation = collect_validation(duration=40.0)
     ours = one_step_errors(net, validation, meta.history)
     base = one_step_errors(None, validation, meta.history)

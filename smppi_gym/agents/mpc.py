@@ -42,7 +42,9 @@ class MPCAgent:
 
     The controller was built with the model's ``step`` as its dynamics and the task's cost. When
     ``learner`` is given, each ``act`` first records the transition from the previous state and
-    action to the current state, so the model learns from the first step on.
+    action to the current state, so the model learns from the first step on. An env reset
+    within the episode (``info["off_track"]``, the kart put back at the start) resets the plan
+    and the task's history.
     """
 
     def __init__(
@@ -71,7 +73,15 @@ class MPCAgent:
         self._prev = None
 
     def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        """The controller's first action ``(m,)`` for ``obs``. When ``info["off_track"]`` says
+        the env has just put the car back at the start, the plan made for the old place, the
+        task's history and the pending transition (which would span the jump) are dropped
+        first; the sampling generator runs on (no reseeding)."""
         arr = check_observation(obs, self.task.observation_shape, self.name)
+        if info is not None and info.get("off_track", False):
+            self.controller.reset(None)
+            self.task.reset()
+            self._prev = None
         state = self.task.state_from(arr, info)
         if self.learner is not None and self._prev is not None:
             self.learner.add(self._prev[0], self._prev[1], state)

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from smppi_gym.agents.base import check_observation
 from smppi_gym.envs.kart.env import TrackGeometry
-from smppi_gym.envs.kart.track import Course, FrictionProfile, friction_profile, make_track
+from smppi_gym.envs.kart.track import Course, FrictionProfile, friction_profile
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 FloatArray = NDArray[np.float64]
@@ -242,14 +242,21 @@ def main(argv: Sequence[str] | None = None) -> None:
     import gymnasium as gym
 
     import smppi_gym  # noqa: F401  (registers the env)
+    from smppi_gym.envs.kart.scenario import scenario_from_env_kwargs
 
     rows = []
     paths = {}
+    env_kwargs = {"scenario": "validation", "n_laps": args.laps}
+    scenario = scenario_from_env_kwargs(env_kwargs)
     for aware in (True, False):
-        env = gym.make("smppi_gym/KartTrack-v0", scenario="validation", n_laps=args.laps)
-        course = env.unwrapped.course  # type: ignore[attr-defined]
-        friction = env.unwrapped.friction  # type: ignore[attr-defined]
-        driver = ReferenceDriver(course, friction, friction_aware=aware, v_max=args.v_max)
+        env = gym.make("smppi_gym/KartTrack-v0", **env_kwargs)
+        driver = ReferenceDriver(
+            scenario.course,
+            scenario.friction,
+            friction_aware=aware,
+            v_max=args.v_max,
+            params=scenario.params,
+        )
         summary, path = run_episode(driver, env)
         label = "friction-aware" if aware else "friction-blind (mu = 1)"
         rows.append((label, summary))
@@ -270,9 +277,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
         from smppi_gym.envs.kart.env import plot_trajectories
 
-        track = make_track("ccw")
         fig, ax = plt.subplots(figsize=(8, 8), layout="constrained")
-        mappable = plot_trajectories(ax, track, paths, friction_profile("validation"))
+        mappable = plot_trajectories(ax, scenario.course, paths, scenario.friction)
         fig.colorbar(mappable, ax=ax, label="road friction μ (validation)", shrink=0.6)
         ax.set_title(
             f"Reference driver, validation scenario, v_max = {args.v_max * 3.6:.0f} km/h\n"

@@ -1,6 +1,5 @@
-"""Dynamics models: analytic twins and learned MLPs."""
+"""Dynamics models: the pendulum's online MLP and the kart's learned history MLP."""
 
-from smppi_gym.models.base import AnalyticModel, DynamicsModel
 from smppi_gym.models.pendulum_mlp import OnlineTrainer, OnlineTrainingConfig, PendulumMLP
 
-__all__ = ["AnalyticModel", "DynamicsModel", "OnlineTrainer", "OnlineTrainingConfig", "PendulumMLP"]
+__all__ = ["OnlineTrainer", "OnlineTrainingConfig", "PendulumMLP"]
