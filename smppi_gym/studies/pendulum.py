@@ -1,6 +1,9 @@
 """The paper's pendulum study (section IV): every method x initial velocity x seed, online model.
 
-Each episode runs the full step budget (no stop at success) so cost curves compare. Success is the
+Each episode runs the full step budget (no stop at success) so cost curves compare. The study is
+a generator of episode specs for the comparison runner (:mod:`smppi_gym.runner`): episodes are
+kept in ``OUT/episodes/`` (``OUT/tuning_episodes/`` for the grid) and skipped on a rerun, a
+failing one is reported by id, and the runner's backends run them. Success is the
 authors' criterion: the state cost stays below 0.1 for 300 consecutive steps; ``steps_to_success``
 is the step at which that window starts. Smoothness metrics are those of :mod:`smppi_gym.metrics`
 on the applied torque, normalised by the torque range (4 N m).
@@ -12,22 +15,19 @@ import csv
 import dataclasses
 import itertools
 import json
-import multiprocessing as mp
 import os
-import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-import torch
 
-from smppi_gym.agents.factory import make_mpc_agent
-from smppi_gym.evaluation import run_episode
-from smppi_gym.metrics import mean_abs_diff, smoothness_sm, total_variation
 from smppi_gym.presets import EnvPreset, load_agent_preset
+from smppi_gym.runner.backends import run_episodes
+from smppi_gym.runner.episodes import EpisodeResult
+from smppi_gym.runner.specs import EpisodeSpec
+from smppi_gym.runner.specs import make_specs as runner_specs
 from smppi_gym.suites.pendulum import success_step
 
 REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
@@ -44,19 +44,9 @@ TUNING_GRID: tuple[dict[str, float], ...] = tuple(
 
 
 @dataclass(frozen=True)
-class EpisodeSpec:
-    method: str
-    model: str
-    seed: int
-    options: dict[str, Any]
-    steps: int
-    env_id: str
-    env_kwargs: dict[str, Any]
-    overrides: dict[str, float]
+class StudyRow:
+    """One study episode as the study's table and CSV see it."""
 
-
-@dataclass(frozen=True)
-class EpisodeResult:
     method: str
     label: str
     model: str
@@ -72,6 +62,10 @@ class EpisodeResult:
     overrides: str
 
 
+StudyEpisode = tuple[StudyRow, np.ndarray, np.ndarray]
+"""A study row with the episode's per-step costs (N,) and applied torques (N,)."""
+
+
 def apply_grid_point(table: dict[str, Any], point: dict[str, float]) -> dict[str, Any]:
     """Controller overrides for one tuning-grid point."""
     config = table.get("config", {})
@@ -82,73 +76,26 @@ def apply_grid_point(table: dict[str, Any], point: dict[str, float]) -> dict[str
     }
 
 
-def run_spec(spec: EpisodeSpec) -> tuple[EpisodeResult, np.ndarray, np.ndarray]:
-    """Run one episode; returns the summary, the per-step costs and the applied actions."""
-    torch.set_num_threads(1)
-    _, table = load_agent_preset(spec.method, spec.env_id)
-    table = dict(table, model=spec.model)
-    agent = make_mpc_agent(spec.env_id, table, name=spec.method, overrides=spec.overrides or None)
-    env = gym.make(spec.env_id, **spec.env_kwargs)
-    try:
-        rec = run_episode(
-            env,
-            agent,
-            seed=spec.seed,
-            options=spec.options,
-            max_steps=spec.steps,
-            stop_on_done=False,
-        )
-    finally:
-        env.close()
-    torque_range = float(agent.task.action_high[0] - agent.task.action_low[0])  # type: ignore[attr-defined]
-    step = success_step(rec.costs)
-    result = EpisodeResult(
-        method=spec.method,
-        label=str(table.get("label", spec.method)),
-        model=spec.model,
+def study_row(episode: EpisodeResult) -> StudyRow:
+    """The study's view of a runner episode: success by the authors' criterion and the
+    smoothness of the torque normalised by its range (the runner's metrics)."""
+    spec = episode.spec
+    step = success_step(episode.costs)
+    return StudyRow(
+        method=spec.agent,
+        label=spec.label,
+        model=str(spec.table_updates["model"]),
         seed=spec.seed,
         theta_dot0=float(spec.options.get("theta_dot", np.nan)),
         success=step >= 0,
         steps_to_success=step,
-        total_cost=float(rec.costs.sum()),
-        mean_abs_diff=float(mean_abs_diff(rec.actions, torque_range)[0]),
-        total_variation=float(total_variation(rec.actions, torque_range)[0]),
-        smoothness_sm=float(smoothness_sm(rec.actions, 1.0 / 0.05, torque_range)[0]),
-        act_ms_median=float(np.median(rec.act_seconds) * 1e3),
-        overrides=json.dumps(spec.overrides, sort_keys=True),
+        total_cost=float(episode.costs.sum()),
+        mean_abs_diff=float(episode.metrics["mean_abs_diff"][0]),
+        total_variation=float(episode.metrics["total_variation"][0]),
+        smoothness_sm=float(episode.metrics["smoothness_sm"][0]),
+        act_ms_median=float(np.median(episode.act_seconds) * 1e3),
+        overrides=json.dumps(spec.table_updates.get("config", {}), sort_keys=True),
     )
-    return result, rec.costs, rec.actions[:, 0]
-
-
-def run_specs(
-    specs: Sequence[EpisodeSpec], workers: int, progress: bool = True
-) -> list[tuple[EpisodeResult, np.ndarray, np.ndarray]]:
-    """Run episodes over ``workers`` processes (one torch thread each), in spec order."""
-    results: list[tuple[EpisodeResult, np.ndarray, np.ndarray]] = []
-    start = time.perf_counter()
-    if workers <= 1:
-        iterator: Iterable[tuple[EpisodeResult, np.ndarray, np.ndarray]] = map(run_spec, specs)
-        pool = None
-    else:
-        pool = mp.get_context("spawn").Pool(workers)
-        iterator = pool.imap(run_spec, specs)
-    try:
-        for i, item in enumerate(iterator, 1):
-            results.append(item)
-            if progress:
-                r = item[0]
-                print(
-                    f"[{i}/{len(specs)} {time.perf_counter() - start:6.0f}s] "
-                    f"{r.method:18s} {r.model:10s} "
-                    f"seed={r.seed} theta_dot0={r.theta_dot0:+.0f} success={r.success} "
-                    f"step={r.steps_to_success} cost={r.total_cost:.0f}",
-                    flush=True,
-                )
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
-    return results
 
 
 def make_specs(
@@ -157,24 +104,38 @@ def make_specs(
     models: Sequence[str],
     seeds: Sequence[int],
     steps: int | None = None,
-    overrides: dict[str, dict[str, float]] | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    *,
+    tag: str = "",
 ) -> list[EpisodeSpec]:
-    return [
-        EpisodeSpec(
-            method=m,
-            model=model,
-            seed=s,
-            options=dict(opt),
-            steps=steps or preset.steps,
-            env_id=preset.env_id,
-            env_kwargs=dict(preset.kwargs),
-            overrides=(overrides or {}).get(m, {}),
-        )
-        for model in models
-        for m in methods
-        for s in seeds
-        for opt in preset.reset_options
-    ]
+    """Runner specs for model x method x seed x initial velocity, full step budget each
+    (``stop_on_done=False``); ``overrides[method]`` replace controller config fields."""
+    specs: list[EpisodeSpec] = []
+    for model in models:
+        for m in methods:
+            updates = {"model": model, "config": dict((overrides or {}).get(m, {}))}
+            specs += runner_specs(
+                preset,
+                [m],
+                steps=steps,
+                seeds=seeds,
+                table_updates={m: updates},
+                tag=f"__{model}{tag}",
+                stop_on_done=False,
+            )
+    return specs
+
+
+def run_specs(
+    specs: Sequence[EpisodeSpec], folder: Path, workers: int, progress: bool = True
+) -> list[StudyEpisode]:
+    """Run (or resume from ``folder``) the specs on the comparison runner; ``ValueError``
+    naming the failed episodes if any failed."""
+    episodes, failures, _ = run_episodes(specs, folder, workers=workers, progress=progress)
+    if failures:
+        listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
+        raise ValueError(f"{len(failures)} study episode(s) failed: {listed}")
+    return [(study_row(ep), ep.costs, ep.actions[:, 0]) for ep in episodes]
 
 
 def tune(
@@ -187,13 +148,12 @@ def tune(
     specs = []
     for m in methods:
         _, table = load_agent_preset(m, preset.env_id)
-        for point in TUNING_GRID:
-            base = make_specs(preset, [m], ["online_mlp"], preset.tuning_seeds, steps)
-            specs += [
-                EpisodeSpec(**{**asdict(sp), "overrides": apply_grid_point(table, point)})
-                for sp in base
-            ]
-    results = run_specs(specs, workers)
+        for k, point in enumerate(TUNING_GRID):
+            grid = {m: apply_grid_point(table, point)}
+            specs += make_specs(
+                preset, [m], ["online_mlp"], preset.tuning_seeds, steps, grid, tag=f"__grid{k}"
+            )
+    results = run_specs(specs, out_dir / "tuning_episodes", workers)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csv(out_dir / "tuning.csv", [r for r, _, _ in results])
     chosen: dict[str, dict[str, Any]] = {}
@@ -216,7 +176,7 @@ def tune(
     return {m: c["overrides"] for m, c in chosen.items()}
 
 
-def write_csv(path: Path, results: Sequence[EpisodeResult]) -> None:
+def write_csv(path: Path, results: Sequence[StudyRow]) -> None:
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(asdict(results[0]).keys()))
@@ -226,7 +186,7 @@ def write_csv(path: Path, results: Sequence[EpisodeResult]) -> None:
     os.replace(tmp, path)
 
 
-def markdown_table(results: Sequence[EpisodeResult], model: str) -> str:
+def markdown_table(results: Sequence[StudyRow], model: str) -> str:
     """Methods x initial velocity: successes / seeds and mean steps to success; plus the totals."""
     rows = [r for r in results if r.model == model]
     methods = list(dict.fromkeys(r.method for r in rows))
@@ -258,7 +218,7 @@ def markdown_table(results: Sequence[EpisodeResult], model: str) -> str:
 
 
 def plot_costs(
-    results: Sequence[tuple[EpisodeResult, np.ndarray, np.ndarray]],
+    results: Sequence[StudyEpisode],
     model: str,
     path: Path,
     methods: Sequence[str] | None = None,
@@ -311,9 +271,9 @@ def plot_costs(
     plt.close(fig)
 
 
-def load_study(out_dir: Path) -> list[tuple[EpisodeResult, np.ndarray, np.ndarray]]:
+def load_study(out_dir: Path) -> list[StudyEpisode]:
     """Read back ``episodes.csv`` and ``costs.npz`` of a finished study (to redraw its outputs)."""
-    types = {f.name: f.type for f in dataclasses.fields(EpisodeResult)}
+    types = {f.name: f.type for f in dataclasses.fields(StudyRow)}
     with (out_dir / "episodes.csv").open() as f:
         rows = list(csv.DictReader(f))
     arrays = np.load(out_dir / "costs.npz")
@@ -327,15 +287,13 @@ def load_study(out_dir: Path) -> list[tuple[EpisodeResult, np.ndarray, np.ndarra
                 if kind == "bool"
                 else (int(text) if kind == "int" else float(text) if kind == "float" else text)
             )
-        r = EpisodeResult(**values)
+        r = StudyRow(**values)
         key = f"{r.model}/{r.method}/seed{r.seed}/v{r.theta_dot0:+.0f}"
         out.append((r, arrays[f"{key}/costs"], arrays[f"{key}/actions"]))
     return out
 
 
-def write_outputs(
-    out: Sequence[tuple[EpisodeResult, np.ndarray, np.ndarray]], out_dir: Path
-) -> None:
+def write_outputs(out: Sequence[StudyEpisode], out_dir: Path) -> None:
     """``table.md`` and the figures: the five required methods, then the SMPPI variants."""
     results = [r for r, _, _ in out]
     models = list(dict.fromkeys(r.model for r in results))
@@ -368,10 +326,10 @@ def run_study(
     steps: int | None = None,
     workers: int = 2,
     overrides: dict[str, dict[str, float]] | None = None,
-) -> list[EpisodeResult]:
+) -> list[StudyRow]:
     """Run the study and write ``episodes.csv``, ``costs.npz``, ``table.md`` and the figure(s)."""
     specs = make_specs(preset, methods, models, seeds or preset.seeds, steps, overrides)
-    out = run_specs(specs, workers)
+    out = run_specs(specs, out_dir / "episodes", workers)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [r for r, _, _ in out]
     write_csv(out_dir / "episodes.csv", results)
