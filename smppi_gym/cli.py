@@ -9,6 +9,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 TRAIN_RL_ENV_PRESET = "pendulum_swingup"
 QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
@@ -174,11 +175,7 @@ def _train_model(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_pendulum_study(sub: Any) -> None:
     p = sub.add_parser(
         "pendulum-study",
         help="the paper's pendulum study (section IV): methods x initial velocities, online model",
@@ -206,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_pendulum_study)
 
+
+def _add_train_rl(sub: Any) -> None:
     t = sub.add_parser(
         "train-rl",
         help="train a stable-baselines3 agent (SAC, TD3, PPO) from an agent preset",
@@ -223,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train_rl)
 
+
+def _add_compare(sub: Any) -> None:
     c = sub.add_parser(
         "compare",
         help="every agent on the same seeded episodes of an env preset: table, CSV, figures",
@@ -234,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--env-preset", default="pendulum_compare", help="env preset or .toml path")
     c.add_argument(
-        "--agents", nargs="+", default=["mppi", "smppi", "sac"], help="agent presets or paths"
+        "--agents", nargs="+", help="agent presets or paths (default: the env suite's agents)"
     )
     c.add_argument("--out", default="runs/compare", help="output folder")
     c.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
@@ -245,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-figures", action="store_true", help="skip the figures")
     c.set_defaults(func=_compare)
 
+
+def _add_collect_data(sub: Any) -> None:
     d = sub.add_parser(
         "collect-data",
         help="drive the kart plant through the paper's manoeuvres (training and validation data)",
@@ -266,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=_collect_data)
 
+
+def _add_train_model(sub: Any) -> None:
     m = sub.add_parser(
         "train-model",
         help="train the learned vehicle model (sweep over h) and print the error tables",
@@ -281,6 +286,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--ship", action="store_true", help="also overwrite the weights shipped in the package"
     )
     m.set_defaults(func=_train_model)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_pendulum_study(sub)
+    _add_train_rl(sub)
+    _add_compare(sub)
+    _add_collect_data(sub)
+    _add_train_model(sub)
     return parser
 
 
