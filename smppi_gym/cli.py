@@ -9,7 +9,9 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
+TRAIN_RL_ENV_PRESET = "pendulum_swingup"
 QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
 
 
@@ -66,8 +68,11 @@ def _train_rl(args: argparse.Namespace) -> int:
     from smppi_gym.rl import train_from_preset
 
     torch.set_num_threads(args.threads)
+    from smppi_gym.presets import load_env_preset
+
+    env_id = args.env or load_env_preset(TRAIN_RL_ENV_PRESET).env_id
     result = train_from_preset(
-        args.env,
+        env_id,
         args.preset or args.algo,
         timesteps=args.timesteps,
         seed=args.seed,
@@ -111,7 +116,9 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _collect_data(args: argparse.Namespace) -> int:
-    from smppi_gym.models import vehicle_data as data
+    from smppi_gym.envs.kart.vehicle import VehicleParams
+    from smppi_gym.models.vehicle_data import save_segments
+    from smppi_gym.studies import vehicle_data as data
 
     start = time.perf_counter()
     mu_values = args.mu or list(data.TRAINING_MU)
@@ -125,13 +132,13 @@ def _collect_data(args: argparse.Namespace) -> int:
     validation = data.collect_validation(duration=args.duration, seed=args.seed)
     out = Path(args.out)
     common = {
-        "plant_hash": data.plant_hash(),
+        "plant_hash": VehicleParams().plant_hash(),
         "seed": args.seed,
         "duration_s": args.duration,
         "highspeed": args.highspeed,
     }
-    train_path = data.save_segments(out / "vehicle_train.npz", train, kind="train", **common)
-    val_path = data.save_segments(
+    train_path = save_segments(out / "vehicle_train.npz", train, kind="train", **common)
+    val_path = save_segments(
         out / "vehicle_validation.npz", validation, kind="validation", **common
     )
     steps = sum(len(s.actions) for s in train)
@@ -168,11 +175,7 @@ def _train_model(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_pendulum_study(sub: Any) -> None:
     p = sub.add_parser(
         "pendulum-study",
         help="the paper's pendulum study (section IV): methods x initial velocities, online model",
@@ -200,12 +203,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_pendulum_study)
 
+
+def _add_train_rl(sub: Any) -> None:
     t = sub.add_parser(
         "train-rl",
         help="train a stable-baselines3 agent (SAC, TD3, PPO) from an agent preset",
         description="Train an SB3 agent; saves the policy (no optimizer state) and JSON metadata.",
     )
-    t.add_argument("--env", default="smppi_gym/PendulumSwingUp-v0", help="env id")
+    t.add_argument(
+        "--env", help=f"env id (default: the env of the env preset {TRAIN_RL_ENV_PRESET!r})"
+    )
     t.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo"])
     t.add_argument("--preset", help="agent preset name or .toml path (default: the algo's)")
     t.add_argument("--timesteps", type=int, help="override the preset's training timesteps")
@@ -215,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train_rl)
 
+
+def _add_compare(sub: Any) -> None:
     c = sub.add_parser(
         "compare",
         help="every agent on the same seeded episodes of an env preset: table, CSV, figures",
@@ -226,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--env-preset", default="pendulum_compare", help="env preset or .toml path")
     c.add_argument(
-        "--agents", nargs="+", default=["mppi", "smppi", "sac"], help="agent presets or paths"
+        "--agents", nargs="+", help="agent presets or paths (default: the env suite's agents)"
     )
     c.add_argument("--out", default="runs/compare", help="output folder")
     c.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
@@ -237,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-figures", action="store_true", help="skip the figures")
     c.set_defaults(func=_compare)
 
+
+def _add_collect_data(sub: Any) -> None:
     d = sub.add_parser(
         "collect-data",
         help="drive the kart plant through the paper's manoeuvres (training and validation data)",
@@ -258,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=_collect_data)
 
+
+def _add_train_model(sub: Any) -> None:
     m = sub.add_parser(
         "train-model",
         help="train the learned vehicle model (sweep over h) and print the error tables",
@@ -273,6 +286,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--ship", action="store_true", help="also overwrite the weights shipped in the package"
     )
     m.set_defaults(func=_train_model)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_pendulum_study(sub)
+    _add_train_rl(sub)
+    _add_compare(sub)
+    _add_collect_data(sub)
+    _add_train_model(sub)
     return parser
 
 

@@ -10,9 +10,12 @@ from smppi_gym.agents import MPCAgent, make_agent
 from smppi_gym.agents.factory import agent_env_kwargs, make_mpc_agent
 from smppi_gym.control import MPPI, SMPPI
 from smppi_gym.envs.kart.task import KartFullStateTask, KartHistoryTask
-from smppi_gym.presets import BUILTIN_AGENT_PRESETS, load_agent_preset
+from smppi_gym.presets import agent_kind, load_agent_preset, preset_names
 
 KART_ID = "smppi_gym/KartTrack-v0"
+MPC_PRESETS = [
+    n for n in preset_names("agents") if agent_kind(load_agent_preset(n, KART_ID)[1]) == "mpc"
+]
 SMALL = {"num_samples": 32, "horizon": 6}  # SGF needs T >= its window (5)
 ENV_KWARGS = {"scenario": "validation", "n_laps": 1}
 MODEL_ENV_KWARGS = {"learned": {}, "oracle": {"observation": "full"}}
@@ -28,7 +31,7 @@ def kart_agent(name, model="learned", cost=None, env_kwargs=None):
 
 
 @pytest.mark.parametrize("model", ["learned", "oracle"])
-@pytest.mark.parametrize("name", sorted(BUILTIN_AGENT_PRESETS))
+@pytest.mark.parametrize("name", MPC_PRESETS)
 def test_every_mpc_preset_drives_the_kart(name, model):
     agent, kwargs = kart_agent(name, model)
     assert isinstance(agent, MPCAgent)
@@ -116,3 +119,35 @@ def test_cost_table_reaches_the_cost_and_history_restarts_after_an_off_track_res
     state = task.state_from(obs, dict(info, off_track=True))  # put back at the start
     assert task._pairs == []
     np.testing.assert_allclose(state[6:], [*obs[:3], 0.0, obs[0]])  # filler: the current state
+
+
+def _drive_kart_agent(name, steps):
+    agent, kwargs = kart_agent(name)
+    env = gym.make(KART_ID, **kwargs)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(agent.act(obs, info))
+    env.close()
+    return agent, obs, info
+
+
+@pytest.mark.parametrize("name", ["mppi", "smppi"])
+def test_an_off_track_reset_restarts_the_plan_but_not_the_generator(name):
+    agent, obs, info = _drive_kart_agent(name, 5)
+    twin, _, _ = _drive_kart_agent(name, 5)
+    draws = agent.controller.generator.get_state()
+
+    def fresh(generator_state=None):
+        """A just-reset agent (empty plan and history), optionally drawing like ``agent``."""
+        other, _ = kart_agent(name)
+        other.reset(seed=0)
+        if generator_state is not None:
+            other.controller.generator.set_state(generator_state)
+        return other
+
+    reset_info = dict(info, off_track=True)
+    after = agent.act(obs, reset_info)
+    np.testing.assert_array_equal(after, fresh(draws).act(obs, reset_info))
+    assert not np.array_equal(after, fresh().act(obs, reset_info))  # the generator ran on
+    assert not np.array_equal(twin.act(obs, info), after)  # without the flag the plan carries
