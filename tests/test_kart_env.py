@@ -128,15 +128,16 @@ def test_non_finite_action_raises_and_leaves_state():
     env = KartTrackEnv(observation="track")
     env.reset(seed=0)
     env.step(np.array([0.5, 8.0]))
-    before = (env.state.copy(), env.time, env._s, env._prev_action.copy())
+    before = (env.state.copy(), env.time, env.core.proj.copy(), env.core.prev_action.copy())
     for bad in ([np.nan, 1.0], [0.0, np.inf], [-np.inf, np.nan]):
         with pytest.raises(ValueError, match="finite"):
             env.step(np.array(bad))
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(3))
     np.testing.assert_array_equal(env.state, before[0])
-    assert (env.time, env._s) == before[1:3]
-    np.testing.assert_array_equal(env._prev_action, before[3])
+    assert env.time == before[1]
+    np.testing.assert_array_equal(env.core.proj, before[2])
+    np.testing.assert_array_equal(env.core.prev_action, before[3])
 
 
 def test_out_of_range_actions_are_clipped():
@@ -219,7 +220,7 @@ def test_leaving_the_track_resets_and_never_counts_a_lap():
     assert reward < -OFF_TRACK_PENALTY + 60.0
     np.testing.assert_array_equal(obs, obs0)  # back at the start, standing
     assert info["s"] == 0.0 and info["state"][3] == 0.0
-    assert env._lap_progress == 0.0
+    assert env.core.lap_progress[0] == 0.0
     # Twice more: still no lap, and the env goes on from the start.
     for k in (2, 3):
         _, _, _, info = _drive_off(env)

@@ -40,7 +40,7 @@ from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.graphics import VehicleGraphics
 
-from smppi_gym.envs.kart.env import frame_extent
+from smppi_gym.envs.kart.render_numpy import frame_extent
 from smppi_gym.envs.kart.track import Course, FrictionProfile, Track
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
