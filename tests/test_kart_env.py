@@ -441,3 +441,29 @@ def test_plot_trajectories():
     mappable = plot_trajectories(ax, track, {"a": xy, "b": xy[::-1]})
     assert mappable is not None and len(ax.get_legend().get_texts()) == 2
     plt.close(fig)
+
+
+def test_slip_angle_has_the_costs_speed_floor():
+    """At rest (v_x = 0) the slip angle reads ~0, not ~90 deg: |v_x| is floored at the kart cost's
+    0.5 m/s, in the info, the vector infos and the corner traversals' max slip."""
+    from smppi_gym.envs.kart.laps import SLIP_SPEED_FLOOR
+    from smppi_gym.envs.kart.task import KartCostWeights
+
+    assert SLIP_SPEED_FLOOR == KartCostWeights().min_speed
+    state = [10.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 1.0, 0.0]
+    env = KartTrackEnv()
+    _, info = env.reset(options={"state": state})
+    assert info["slip_angle"] == pytest.approx(-math.atan(0.01 / 0.5))
+    vec = KartTrackVectorEnv(1)
+    _, infos = vec.reset()
+    assert infos["slip_angle"][0] == 0.0
+    for v_x, v_y in ((5.0, 0.3), (0.2, 0.01)):
+        state[3:5] = [v_x, v_y]
+        _, info = env.reset(options={"state": state})
+        want = -math.atan2(v_y, max(v_x, 0.5))
+        assert info["slip_angle"] == pytest.approx(want, abs=1e-15)
+    # A standing start that pulls away: the episode's max slip stays small.
+    env.reset()
+    for _ in range(20):
+        env.step(np.array([0.0, 3.0]))
+    assert env.episode_summary()["max_slip"] < math.radians(5.0)

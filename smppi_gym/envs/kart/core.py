@@ -11,7 +11,6 @@ so one car costs about what it did when the single env had its own scalar code.
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -28,6 +27,7 @@ from smppi_gym.envs.kart.geometry import (
     wrap_angle,
     zone_at,
 )
+from smppi_gym.envs.kart.laps import slip_angle
 from smppi_gym.envs.kart.scenario import KartScenario
 from smppi_gym.envs.kart.spaces import LOOKAHEAD, start_state
 
@@ -237,7 +237,7 @@ def info_table(
         x = states[k]
         out[k, 0], out[k, 1] = proj[k, 0], proj[k, 1]
         out[k, 2] = zone_mu[zone[k]]
-        out[k, 3] = -math.atan2(x[4], abs(x[3]))
+        out[k, 3] = slip_angle(x[3], x[4])
         out[k, 4], out[k, 5] = x[8], x[6]
         out[k, 6], out[k, 7], out[k, 8], out[k, 9] = laps[k], zone[k], off[k], resets[k]
         out[k, 10] = laps[k] * length + lap_progress[k]

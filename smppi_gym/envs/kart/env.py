@@ -47,12 +47,13 @@ angle delta, PI integrator, gear, shift timer. With it an MPC using the oracle t
 
 ## Info
 
-Every ``reset`` and ``step`` returns a fresh dict: ``state`` (the full float64 plant state, psi
-not wrapped), ``s`` (m), ``lateral`` (m, + left), ``mu`` (friction under the car), ``slip_angle``
-(rad, ``-atan2(v_y, |v_x|)``), ``gear``, ``road_wheel_angle`` (rad), ``lap`` (laps completed),
-``corner`` (the friction zone under the car: 0 none, 1..6), ``off_track`` (this step left the
-track), ``resets`` (off-track resets so far), ``progress`` (m counted towards the laps, see below),
-``time`` (s). After the episode terminates, ``info["episode_summary"]`` holds
+Every ``reset`` and ``step`` returns a fresh dict: ``state`` (the full float64 plant state, psi not
+wrapped), ``s`` (m), ``lateral`` (m, + left), ``mu`` (friction under the car), ``slip_angle`` (rad,
+``-atan2(v_y, max(|v_x|, 0.5))``: the cost's 0.5 m/s floor, so a car at rest reads 0), ``gear``,
+``road_wheel_angle`` (rad), ``lap`` (laps completed), ``corner`` (the friction zone under the car: 0
+none, 1..6), ``off_track`` (this step left the track), ``resets`` (off-track resets so far),
+``progress`` (m counted towards the laps, see below), ``time`` (s). After the episode
+terminates, ``info["episode_summary"]`` holds
 :meth:`KartTrackEnv.episode_summary` (also callable at any time, e.g. after a truncation).
 
 ## Rewards
@@ -93,7 +94,9 @@ Terminated after ``n_laps`` laps (default 5, the paper's protocol), or on leavin
 
 A standing start at s = 0 on the centre line, heading along it, in first gear. ``reset(options=)``
 may set ``s`` (m), ``lateral`` (m, |lateral| < 4), ``heading`` (rad, relative to the centre line),
-``speed`` (m/s, a straight-line trim state from ``make_state``) or a whole ``state`` (10 values).
+``speed`` (m/s, a straight-line trim state from ``make_state``) or a whole ``state`` (10 values,
+alone, inside the plant's admissible set with the car on the track; see ``spaces.reset_request``).
+A bad option raises ``ValueError``/``TypeError`` naming it and its range, env untouched.
 ``start_noise`` (m, default 0) draws a lateral offset ``N(0, start_noise^2)`` (clipped to +-2 m)
 from ``self.np_random``.
 
@@ -105,7 +108,11 @@ off_track="reset", open_area=False, render_mode=None, render_backend="auto", par
 start_noise=0.0)``
 
 - ``scenario``, ``mu``, ``corner_mu``, ``base_mu``: the friction, by
-  :func:`~smppi_gym.envs.kart.track.friction_profile` (``ValueError`` naming the valid choices).
+  :func:`~smppi_gym.envs.kart.track.friction_profile` (``ValueError`` naming the valid choices);
+  every friction must lie in ``[params.mu_min, params.mu_max]`` (0.05 .. 2), the car model's
+  range. ``scenario`` may instead be a :class:`~smppi_gym.envs.kart.scenario.KartScenario`
+  (then without the world arguments); ``env.scenario`` holds the one in use.
+- ``normalize_actions``, ``open_area``: ``bool`` only (``TypeError`` for ``"false"``, ``0``...).
 - ``direction``: ``"ccw"`` or ``"cw"`` (the paper collects data both ways).
 - ``open_area=True``: a flat :class:`~smppi_gym.envs.kart.track.Skidpad` with no boundaries and
   one friction ``mu`` (default 1.0), for sliding manoeuvres; s = X, lateral = Y, nothing is

@@ -14,7 +14,17 @@ from typing import Any
 
 import numpy as np
 
-from smppi_gym.envs.kart.geometry import TrackGeometry
+from smppi_gym.envs.kart.geometry import TrackGeometry, jit
+
+SLIP_SPEED_FLOOR = 0.5
+"""m/s, floor of |v_x| in the reported slip angle ``-atan2(v_y, max(|v_x|, floor))``: the
+kart cost's ``KartCostWeights.min_speed``, so that a car at rest reads 0, not about 90 deg."""
+
+
+@jit
+def slip_angle(v_x: float, v_y: float) -> float:
+    """The body slip angle (rad) ``-atan2(v_y, max(|v_x|, SLIP_SPEED_FLOOR))``."""
+    return -math.atan2(v_y, max(abs(v_x), SLIP_SPEED_FLOOR))
 
 
 @dataclass
@@ -126,7 +136,7 @@ class EpisodeTiming:
         lap when the step completed one, else ``None``. An off-track step abandons the open
         traversal; the caller restarts the lap if the car is put back."""
         s, lat, delta, v_x, v_y = arrived
-        slip = abs(math.atan2(v_y, abs(v_x)))
+        slip = abs(slip_angle(v_x, v_y))
         if slip > self.max_slip:
             self.max_slip = slip
         g = self.geometry
