@@ -128,15 +128,16 @@ def test_non_finite_action_raises_and_leaves_state():
     env = KartTrackEnv(observation="track")
     env.reset(seed=0)
     env.step(np.array([0.5, 8.0]))
-    before = (env.state.copy(), env.time, env._s, env._prev_action.copy())
+    before = (env.state.copy(), env.time, env.core.proj.copy(), env.core.prev_action.copy())
     for bad in ([np.nan, 1.0], [0.0, np.inf], [-np.inf, np.nan]):
         with pytest.raises(ValueError, match="finite"):
             env.step(np.array(bad))
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(3))
     np.testing.assert_array_equal(env.state, before[0])
-    assert (env.time, env._s) == before[1:3]
-    np.testing.assert_array_equal(env._prev_action, before[3])
+    assert env.time == before[1]
+    np.testing.assert_array_equal(env.core.proj, before[2])
+    np.testing.assert_array_equal(env.core.prev_action, before[3])
 
 
 def test_out_of_range_actions_are_clipped():
@@ -219,7 +220,7 @@ def test_leaving_the_track_resets_and_never_counts_a_lap():
     assert reward < -OFF_TRACK_PENALTY + 60.0
     np.testing.assert_array_equal(obs, obs0)  # back at the start, standing
     assert info["s"] == 0.0 and info["state"][3] == 0.0
-    assert env._lap_progress == 0.0
+    assert env.core.lap_progress[0] == 0.0
     # Twice more: still no lap, and the env goes on from the start.
     for k in (2, 3):
         _, _, _, info = _drive_off(env)
@@ -440,3 +441,29 @@ def test_plot_trajectories():
     mappable = plot_trajectories(ax, track, {"a": xy, "b": xy[::-1]})
     assert mappable is not None and len(ax.get_legend().get_texts()) == 2
     plt.close(fig)
+
+
+def test_slip_angle_has_the_costs_speed_floor():
+    """At rest (v_x = 0) the slip angle reads ~0, not ~90 deg: |v_x| is floored at the kart cost's
+    0.5 m/s, in the info, the vector infos and the corner traversals' max slip."""
+    from smppi_gym.envs.kart.laps import SLIP_SPEED_FLOOR
+    from smppi_gym.envs.kart.task import KartCostWeights
+
+    assert SLIP_SPEED_FLOOR == KartCostWeights().min_speed
+    state = [10.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 1.0, 0.0]
+    env = KartTrackEnv()
+    _, info = env.reset(options={"state": state})
+    assert info["slip_angle"] == pytest.approx(-math.atan(0.01 / 0.5))
+    vec = KartTrackVectorEnv(1)
+    _, infos = vec.reset()
+    assert infos["slip_angle"][0] == 0.0
+    for v_x, v_y in ((5.0, 0.3), (0.2, 0.01)):
+        state[3:5] = [v_x, v_y]
+        _, info = env.reset(options={"state": state})
+        want = -math.atan2(v_y, max(v_x, 0.5))
+        assert info["slip_angle"] == pytest.approx(want, abs=1e-15)
+    # A standing start that pulls away: the episode's max slip stays small.
+    env.reset()
+    for _ in range(20):
+        env.step(np.array([0.0, 3.0]))
+    assert env.episode_summary()["max_slip"] < math.radians(5.0)
