@@ -7,6 +7,7 @@ import dataclasses
 import json
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -93,23 +94,28 @@ def _compare(args: argparse.Namespace) -> int:
     from smppi_gym import compare
 
     start = time.perf_counter()
-    result = compare.run_comparison(
-        args.env_preset,
-        args.agents,
-        args.out,
-        workers=args.workers,
-        backend=args.backend,
-        address=args.address,
-        steps=args.steps,
-        seeds=args.seeds,
-        figures=not args.no_figures,
-    )
+    with warnings.catch_warnings():  # printed below as WARNING lines instead
+        warnings.simplefilter("ignore", compare.NonFiniteCommandsWarning)
+        result = compare.run_comparison(
+            args.env_preset,
+            args.agents,
+            args.out,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            steps=args.steps,
+            seeds=args.seeds,
+            figures=not args.no_figures,
+        )
     print(result.table)
+    figures = "" if args.no_figures else " and figures"
     print(
-        f"wrote {args.out}/episodes.csv, summary.json, actions.npz, table.md and figures in "
+        f"wrote {args.out}/episodes.csv, summary.json, actions.npz, table.md{figures} in "
         f"{time.perf_counter() - start:.0f} s ({result.ran} episodes run, {result.skipped} "
         f"already on disk)"
     )
+    for line in result.warnings:
+        print(f"WARNING: {line}", file=sys.stderr)
     for failure in result.failures:
         print(f"FAILED episode {failure['episode_id']}: {failure['error']}", file=sys.stderr)
     return 1 if result.failures else 0

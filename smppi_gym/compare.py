@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,9 @@ from smppi_gym.runner.backends import LOOPBACK_ENV, ray_init_kwargs, run_episode
 from smppi_gym.runner.episodes import EpisodeResult, load_episode, run_spec, save_episode
 from smppi_gym.runner.figures import plot_figures
 from smppi_gym.runner.report import (
+    NonFiniteCommandsWarning,
     markdown_table,
+    nonfinite_warnings,
     summarise,
     write_actions,
     write_atomic,
@@ -48,6 +51,7 @@ __all__ = [
     "ComparisonResult",
     "EpisodeResult",
     "EpisodeSpec",
+    "NonFiniteCommandsWarning",
     "default_agents",
     "load_episode",
     "make_specs",
@@ -66,6 +70,10 @@ class ComparisonResult:
     ran: int
     skipped: int
     failures: list[dict[str, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    """Per agent whose controller met non-finite sample costs (see
+    :func:`smppi_gym.runner.report.nonfinite_warnings`); also issued as
+    :class:`~smppi_gym.runner.report.NonFiniteCommandsWarning`."""
 
 
 def default_agents(env_id: str) -> tuple[str, ...]:
@@ -103,6 +111,9 @@ def run_comparison(
         progress=progress,
     )
     table = markdown_table(finished)
+    alerts = nonfinite_warnings(finished)
+    for line in alerts:
+        warnings.warn(line, NonFiniteCommandsWarning, stacklevel=2)
     summary = {
         "env_preset": preset.name,
         "env_id": preset.env_id,
@@ -114,6 +125,7 @@ def run_comparison(
         "workers": workers,
         "wall_s_this_run": time.perf_counter() - start,
         "failures": failures,
+        "warnings": alerts,
         "per_agent": summarise(finished),
     }
     write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
@@ -124,4 +136,4 @@ def run_comparison(
         if figures:
             plot_figures(finished, out)
     skipped = len(specs) - ran - len(failures)
-    return ComparisonResult(out, table, summary, ran, skipped, failures)
+    return ComparisonResult(out, table, summary, ran, skipped, failures, alerts)

@@ -23,6 +23,10 @@ class EpisodeRecord:
         act_seconds: ``(N,)`` wall time of each ``agent.act``.
         states: ``(N + 1, ...)`` ``info["state"]`` where the env provides it.
         effective_sample_size: ``(N,)`` controller ESS (NaN for agents without diagnostics).
+        all_nonfinite: ``(N,)`` True where the controller found no finite sample cost and kept
+            its previous plan (``diagnostics.all_nonfinite``; False for agents without
+            diagnostics). A model that returns NaN every step makes this True throughout
+            while the actions stay finite (and look perfectly smooth).
         nominal_plans: ``(N, T, m)`` the updated plan of each step, for chattering plots
             (SMPPI: the action sequence A), when ``keep_plans``.
         infos: the last info dict.
@@ -34,6 +38,7 @@ class EpisodeRecord:
     act_seconds: np.ndarray
     states: np.ndarray | None
     effective_sample_size: np.ndarray
+    all_nonfinite: np.ndarray
     nominal_plans: np.ndarray | None
     final_info: dict[str, Any] = field(default_factory=dict)
 
@@ -54,6 +59,7 @@ def run_episode(
     obs, info = env.reset(seed=seed, options=options)
     agent.reset(seed if agent_seed is None else agent_seed)
     observations, actions, costs, times, states, ess, plans = [obs], [], [], [], [], [], []
+    nonfinite: list[bool] = []
     if "state" in info:
         states.append(np.asarray(info["state"]).copy())
     step = 0
@@ -63,6 +69,7 @@ def run_episode(
         times.append(time.perf_counter() - start)
         diag = getattr(agent, "diagnostics", None)
         ess.append(diag.effective_sample_size if diag is not None else np.nan)
+        nonfinite.append(bool(getattr(diag, "all_nonfinite", False)))
         if keep_plans and diag is not None:
             plan = diag.nominal_actions if diag.nominal_actions is not None else diag.nominal
             plans.append(plan.cpu().numpy())
@@ -82,6 +89,7 @@ def run_episode(
         act_seconds=np.asarray(times),
         states=np.asarray(states) if states else None,
         effective_sample_size=np.asarray(ess, dtype=np.float64),
+        all_nonfinite=np.asarray(nonfinite, dtype=bool),
         nominal_plans=np.asarray(plans) if plans else None,
         final_info=info,
     )

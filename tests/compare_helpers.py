@@ -28,3 +28,23 @@ class FlakyAgent:
 
 def make_flaky(env_id: str, name: str, bad_seed: int = 1, mode: str = "raise") -> FlakyAgent:
     return FlakyAgent(name, bad_seed, mode)
+
+
+def make_nan_mpc(env_id: str, name: str, num_samples: int = 16) -> Any:
+    """An MPPI agent on the pendulum task whose model returns NaN for every sample: the
+    controller never finds a finite cost and keeps its (zero) plan."""
+    import torch
+
+    from smppi_gym.agents.mpc import MPCAgent
+    from smppi_gym.control.config import MPPIConfig
+    from smppi_gym.control.controllers import MPPI
+    from smppi_gym.envs.pendulum_task import PendulumTask
+
+    task = PendulumTask.for_env(env_id)
+
+    def nan_dynamics(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return torch.full_like(states, float("nan"))
+
+    cfg = MPPIConfig(num_samples=num_samples, horizon=5, action_low=-2.0, action_high=2.0)
+    controller = MPPI(nan_dynamics, task.running_cost, cfg, action_dim=task.action_dim)
+    return MPCAgent(controller, task, name=name)

@@ -219,6 +219,8 @@ def run_episodes(
         if progress:
             costs = np.asarray(episode.costs)
             extra = "".join(f" {k}={v:g}" for k, v in episode.scores.items())
+            if episode.nonfinite_commands:
+                extra += f" NON-FINITE commands={episode.nonfinite_commands}"
             print(
                 f"[{count[0]}/{len(todo)} {time.perf_counter() - start:5.0f}s] "
                 f"{spec.episode_id:28s} cost={costs.sum():.1f}{extra}",

@@ -36,6 +36,9 @@ class EpisodeResult:
             ``plan_change``, one value per action dimension (normalised by the range).
         scores: the env suite's scores (:attr:`smppi_gym.suites.Suite.score`).
         env_summary: the env's ``episode_summary()`` (after a JSON round trip), where it has one.
+        nonfinite_commands: how many ``act`` calls found no finite sample cost
+            (``diagnostics.all_nonfinite``: the controller kept its old plan). Non-zero means
+            the agent's model or cost failed and its smoothness numbers say nothing.
     """
 
     spec: EpisodeSpec
@@ -49,6 +52,7 @@ class EpisodeResult:
     metrics: dict[str, list[float]]
     scores: dict[str, float] = field(default_factory=dict)
     env_summary: dict[str, Any] | None = None
+    nonfinite_commands: int = 0
 
 
 def env_sample_rate(env: Any) -> float:
@@ -127,6 +131,7 @@ def run_spec(spec: EpisodeSpec) -> EpisodeResult:
         env_summary=(
             json.loads(json.dumps(env_summary, default=float)) if env_summary is not None else None
         ),
+        nonfinite_commands=int(np.count_nonzero(rec.all_nonfinite)),
     )
     suite = find_suite(spec.env_id)
     if suite is not None and suite.score is not None:
@@ -147,6 +152,7 @@ def save_episode(folder: Path, episode: EpisodeResult) -> Path:
         "metrics": episode.metrics,
         "scores": episode.scores,
         "env_summary": episode.env_summary,
+        "nonfinite_commands": episode.nonfinite_commands,
     }
     arrays = {k: np.asarray(getattr(episode, k), dtype=np.float64) for k in ARRAYS}
     arrays["meta"] = np.array(json.dumps(meta, default=float))
@@ -180,6 +186,7 @@ def load_episode(path: Path) -> EpisodeResult:
                 metrics=dict(meta["metrics"]),
                 scores=dict(meta["scores"]),
                 env_summary=meta["env_summary"],
+                nonfinite_commands=int(meta.get("nonfinite_commands", 0)),
             )
     except Exception as err:
         raise ValueError(f"{path}: unreadable episode file ({err})") from err

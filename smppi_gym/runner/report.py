@@ -42,6 +42,7 @@ def episode_row(ep: EpisodeResult) -> dict[str, Any]:
         "total_cost": float(costs.sum()),
         "mean_cost": float(costs.mean()) if n else float("nan"),
         "final_mean_cost": float(tail.mean()) if n else float("nan"),
+        "nonfinite_commands": int(ep.nonfinite_commands),
         **{k: float(v) for k, v in ep.scores.items()},
     }
     for key, values in ep.metrics.items():
@@ -98,6 +99,7 @@ def markdown_table(episodes: Sequence[EpisodeResult]) -> str:
         "Sm",
         "plan change",
         "act ms (median)",
+        "non-finite cmds",
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for eps in by_agent.values():
@@ -129,9 +131,35 @@ def markdown_table(episodes: Sequence[EpisodeResult]) -> str:
             _fmt(dims("smoothness_sm"), 5),
             _fmt(np.nanmean(plan, axis=0), 4) if np.isfinite(plan).any() else "-",
             f"{np.median(act):.2f}" if len(act) else "-",
+            str(sum(e.nonfinite_commands for e in eps)),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+class NonFiniteCommandsWarning(RuntimeWarning):
+    """An agent's controller found no finite sample cost at some steps (see
+    :func:`nonfinite_warnings`)."""
+
+
+def nonfinite_warnings(episodes: Sequence[EpisodeResult]) -> list[str]:
+    """One line per agent whose controller found no finite sample cost at some step (it then
+    keeps its old plan, so a model that always fails reads as a perfectly smooth agent)."""
+    by_agent: dict[str, list[EpisodeResult]] = {}
+    for ep in episodes:
+        by_agent.setdefault(ep.spec.agent_name, []).append(ep)
+    lines = []
+    for agent, eps in by_agent.items():
+        bad = sum(e.nonfinite_commands for e in eps)
+        if bad:
+            steps = sum(len(e.costs) for e in eps)
+            hit = sum(1 for e in eps if e.nonfinite_commands)
+            lines.append(
+                f"agent {agent!r}: {bad} of {steps} commands in {hit} episode(s) had no finite "
+                "sample cost (its model or cost returned NaN/inf; the controller kept its old "
+                "plan), so its costs and smoothness do not describe a working controller"
+            )
+    return lines
 
 
 def write_csv(path: Path, episodes: Sequence[EpisodeResult]) -> None:
