@@ -28,6 +28,7 @@ from typing import Any
 
 from smppi_gym.presets import EnvPreset, load_env_preset
 from smppi_gym.runner.backends import LOOPBACK_ENV, ray_init_kwargs, run_episodes
+from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import EpisodeResult, load_episode, run_spec, save_episode
 from smppi_gym.runner.figures import plot_figures
 from smppi_gym.runner.report import (
@@ -96,10 +97,13 @@ def run_comparison(
     progress: bool = True,
 ) -> ComparisonResult:
     """Run (or resume) a comparison and write every output; see the module docstring.
-    ``agents=None`` runs the env suite's default agents."""
+    ``agents=None`` runs the env suite's default agents. Every env and agent preset is checked
+    before the first episode runs (:func:`smppi_gym.runner.checks.check_specs`): a bad value
+    raises ``ValueError``/``TypeError`` naming the file and the key."""
     preset = env_preset if isinstance(env_preset, EnvPreset) else load_env_preset(env_preset)
     agents = default_agents(preset.env_id) if agents is None else agents
     specs = make_specs(preset, agents, steps=steps, seeds=seeds)
+    check_specs(specs, preset.origin)
     out = Path(out)
     start = time.perf_counter()
     finished, failures, ran = run_episodes(

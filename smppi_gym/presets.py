@@ -155,9 +155,35 @@ def merge_env_kwargs(
     return out
 
 
+def _int_list(
+    table: Mapping[str, Any], key: str, default: list[int], source: str
+) -> tuple[int, ...]:
+    value = table.get(key, default)
+    if not isinstance(value, list) or not all(
+        isinstance(v, int) and not isinstance(v, bool) for v in value
+    ):
+        raise TypeError(f"{source}: {key} must be a list of integers, e.g. [0, 1], got {value!r}")
+    return tuple(value)
+
+
+def _check_env_id(env_id: Any, source: str) -> str:
+    """A registered gymnasium id (the package's envs register when ``smppi_gym`` is imported)."""
+    import gymnasium as gym
+
+    if not isinstance(env_id, str):
+        raise TypeError(f"{source}: env_id must be a string, got {env_id!r}")
+    if env_id not in gym.registry:
+        ours = sorted(k for k in gym.registry if k.startswith("smppi_gym/"))
+        raise ValueError(
+            f"{source}: env_id {env_id!r} is not a registered gymnasium env; the package's: {ours}"
+        )
+    return env_id
+
+
 @dataclass(frozen=True)
 class EnvPreset:
-    """An env scenario: which env, how it is built, and which episodes to run."""
+    """An env scenario: which env, how it is built, and which episodes to run. ``source`` is
+    the file it was read from (named in the errors of later checks)."""
 
     name: str
     env_id: str
@@ -166,23 +192,47 @@ class EnvPreset:
     seeds: tuple[int, ...]
     tuning_seeds: tuple[int, ...]
     reset_options: tuple[dict[str, Any], ...]
+    source: str = ""
+
+    @property
+    def origin(self) -> str:
+        """Its file, or its name where it was not read from one (for error messages)."""
+        return self.source or f"env preset {self.name!r}"
 
     @classmethod
     def from_dict(cls, name: str, table: Mapping[str, Any], source: str) -> EnvPreset:
+        """Checked key by key: ``TypeError``/``ValueError`` naming ``source``, the key and the
+        expected value (the env's own kwargs and reset options are checked by building it,
+        before any episode runs: :func:`smppi_gym.runner.checks.check_specs`)."""
         _check_keys(table, ENV_PRESET_KEYS, source)
         if "env_id" not in table:
             raise ValueError(f"{source}: missing key 'env_id'")
-        steps = int(table.get("steps", 1000))
+        env_id = _check_env_id(table["env_id"], source)
+        steps = table.get("steps", 1000)
+        if not isinstance(steps, int) or isinstance(steps, bool):
+            raise TypeError(f"{source}: steps must be a positive integer, got {steps!r}")
         if steps <= 0:
             raise ValueError(f"{source}: steps must be a positive integer, got {steps}")
+        kwargs = table.get("kwargs", {})
+        if not isinstance(kwargs, Mapping):
+            raise TypeError(f"{source}: kwargs must be a table of env kwargs, got {kwargs!r}")
+        options = table.get("reset_options", [{}])
+        if not isinstance(options, list) or not all(isinstance(o, Mapping) for o in options):
+            raise TypeError(
+                f"{source}: reset_options must be a list of tables, e.g. [{{}}], got {options!r}"
+            )
+        seeds = _int_list(table, "seeds", [0], source)
+        if not seeds or not options:
+            raise ValueError(f"{source}: seeds and reset_options must not be empty")
         return cls(
             name=name,
-            env_id=str(table["env_id"]),
-            kwargs=dict(table.get("kwargs", {})),
+            env_id=env_id,
+            kwargs=dict(kwargs),
             steps=steps,
-            seeds=tuple(int(s) for s in table.get("seeds", [0])),
-            tuning_seeds=tuple(int(s) for s in table.get("tuning_seeds", [])),
-            reset_options=tuple(dict(o) for o in table.get("reset_options", [{}])),
+            seeds=seeds,
+            tuning_seeds=_int_list(table, "tuning_seeds", [], source),
+            reset_options=tuple(dict(o) for o in options),
+            source=source,
         )
 
 
@@ -204,6 +254,11 @@ def _find_preset(name_or_path: str, kind: str) -> tuple[str, Path]:
     raise ValueError(
         f"unknown {singular} preset {name_or_path!r}; valid: {preset_names(kind)} or a .toml path"
     )
+
+
+def agent_preset_file(name_or_path: str) -> Path:
+    """The file of the agent preset ``name_or_path`` (a ``.toml`` path or a shipped name)."""
+    return _find_preset(name_or_path, "agents")[1]
 
 
 def load_agent_preset(name_or_path: str, env_id: str) -> tuple[str, dict[str, Any]]:

@@ -7,6 +7,7 @@ import importlib
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 
 from smppi_gym.agents.base import Agent
@@ -27,12 +28,16 @@ def make_mpc_agent(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float32,
     env_kwargs: dict[str, Any] | None = None,
+    action_space: gym.Space[Any] | None = None,
 ) -> MPCAgent:
     """An :class:`MPCAgent` for ``env_id`` from a resolved agent table: the table's
     ``controller`` (MPPI or SMPPI, configured by its ``config``) on the parts that the env's
     suite builds for the table's ``model`` (task, dynamics, cost; see
     :attr:`smppi_gym.suites.Suite.mpc_parts`) from ``env_kwargs`` (the env the agent acts in).
-    ``overrides`` replace controller config fields (used by tuning grids and quick runs)."""
+    ``overrides`` replace controller config fields (used by tuning grids and quick runs).
+
+    Config values are checked by name (types, ranges, one entry per action dimension); with the
+    env's ``action_space`` (a ``Box``) the finite action bounds must also lie inside it."""
     from smppi_gym.suites import MPCRequest, get_suite
 
     suite = get_suite(env_id)
@@ -54,6 +59,8 @@ def make_mpc_agent(
         device=device,
         dtype=dtype,
     )
+    if action_space is not None:
+        check_bounds_in_space(controller.config, action_space, f"{name}.config")
     return MPCAgent(controller, parts.task, learner=parts.learner, name=name)
 
 
@@ -75,16 +82,49 @@ def _make_controller(
     device: torch.device | str,
     dtype: torch.dtype,
 ) -> MPPI | SMPPI:
-    if kind == "mppi":
-        cfg = config_from_dict(MPPIConfig, values, source=f"{name}.config")
-        return MPPI(dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype)
-    scfg = config_from_dict(SMPPIConfig, values, source=f"{name}.config")
-    return SMPPI(dynamics, running_cost, scfg, action_dim=action_dim, device=device, dtype=dtype)
+    source = f"{name}.config"
+    cls: type[MPPIConfig] | type[SMPPIConfig] = MPPIConfig if kind == "mppi" else SMPPIConfig
+    cfg = config_from_dict(cls, values, source=source)
+    try:  # the per-action shapes are checked against action_dim only here
+        if isinstance(cfg, MPPIConfig):
+            return MPPI(
+                dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype
+            )
+        return SMPPI(dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype)
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from err
+
+
+def check_bounds_in_space(
+    cfg: MPPIConfig | SMPPIConfig, action_space: gym.Space[Any], source: str
+) -> None:
+    """The config's finite ``action_low``/``action_high`` must lie inside the env's action box
+    (the env would clip anything outside, so the plan would be made for actions it never
+    applies); infinite bounds mean "unbounded" and are left to the env."""
+    if not isinstance(action_space, gym.spaces.Box):
+        return
+    env_low = np.asarray(action_space.low, np.float64).reshape(-1)
+    env_high = np.asarray(action_space.high, np.float64).reshape(-1)
+    low = np.broadcast_to(np.asarray(cfg.action_low, np.float64), env_low.shape)
+    high = np.broadcast_to(np.asarray(cfg.action_high, np.float64), env_high.shape)
+    for key, bound, bad in (
+        ("action_low", low, np.isfinite(low) & (low < env_low - 1e-9)),
+        ("action_high", high, np.isfinite(high) & (high > env_high + 1e-9)),
+    ):
+        if bad.any():
+            raise ValueError(
+                f"{source}.{key}: {bound.tolist()} must lie inside the env's action space "
+                f"(low {env_low.tolist()}, high {env_high.tolist()})"
+            )
 
 
 def build_mpc_agent(request: AgentRequest) -> Agent:
     return make_mpc_agent(
-        request.env_id, request.table, name=request.name, env_kwargs=request.env_kwargs
+        request.env_id,
+        request.table,
+        name=request.name,
+        env_kwargs=request.env_kwargs,
+        action_space=request.spaces[1] if request.spaces is not None else None,
     )
 
 

@@ -9,6 +9,8 @@ so it is in cost units per (action unit)^2 and does not depend on ``dt``.
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
@@ -44,7 +46,12 @@ def _as_matrix(
 
 
 def _as_vector(name: str, value: float | Sequence[float], m: int) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (m,)).copy()
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape not in ((1,), (m,))):
+        raise ValueError(
+            f"{name} must be a scalar or have {m} entries (one per action), got shape {arr.shape}"
+        )
+    arr = np.broadcast_to(arr, (m,)).copy()
     if np.any(np.isnan(arr)):
         raise ValueError(f"{name} must not contain NaN, got {arr.tolist()}")
     return arr
@@ -205,6 +212,7 @@ def config_from_dict(cls: type[C], values: Mapping[str, Any], *, source: str = "
         raise ValueError(
             f"{source}: unknown key(s) {unknown} for {cls.__name__}; valid keys: {names}"
         )
+    check_field_types(cls, values, source=source)
     return cls(**{k: _tupleize(v) for k, v in values.items()})
 
 
@@ -214,4 +222,84 @@ def _tupleize(value: Any) -> Any:
     return value
 
 
-__all__ = ["Integration", "MPPIConfig", "SMPPIConfig", "UpdateLaw", "config_from_dict"]
+def check_field_types(cls: type, values: Mapping[str, Any], *, source: str = "config") -> None:
+    """``TypeError`` naming ``source.<field>`` and the expected type for the first value that
+    does not match its field's annotation, ``ValueError`` listing the choices for a ``Literal``
+    field (presets are TOML, so a quoted number or a boolean for a count would otherwise reach
+    numpy or torch and fail there without the field's name).
+
+    An ``int`` is accepted where a ``float`` is meant (TOML writes ``10`` for ``10.0``), a
+    ``bool`` never counts as a number and lists stand for tuples."""
+    hints = typing.get_type_hints(cls)
+    for key, value in values.items():
+        hint = hints.get(key)
+        if hint is None or _matches(value, hint):
+            continue
+        if typing.get_origin(hint) is Literal:
+            choices = list(typing.get_args(hint))
+            raise ValueError(f"{source}.{key}: must be one of {choices}, got {value!r}")
+        raise TypeError(
+            f"{source}.{key}: expected {_describe(hint)}, got {value!r} ({type(value).__name__})"
+        )
+
+
+def _matches(value: Any, hint: Any) -> bool:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is Any:
+        return True
+    if origin is Literal:
+        return any(value == a and type(value) is type(a) for a in args)
+    if hint is type(None):
+        return value is None
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(value, a) for a in args)
+    if hint in (int, float):
+        allowed = (int, np.integer) if hint is int else (int, float, np.integer, np.floating)
+        return isinstance(value, allowed) and not isinstance(value, (bool, np.bool_))
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_matches(v, args[0]) for v in value)
+        return len(value) == len(args) and all(
+            _matches(v, a) for v, a in zip(value, args, strict=True)
+        )
+    if origin in (dict, Mapping):
+        return isinstance(value, Mapping) and all(_matches(v, args[-1]) for v in value.values())
+    cls = origin or hint
+    return isinstance(value, cls) if isinstance(cls, type) else True
+
+
+_NAMES = {
+    float: ("a number", "numbers"),
+    int: ("an integer", "integers"),
+    bool: ("true or false", "booleans"),
+}
+
+
+def _describe(hint: Any, plural: bool = False) -> str:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is type(None):
+        return "none"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(a, plural) for a in args)
+    if hint in _NAMES:
+        return _NAMES[hint][plural]
+    if origin is tuple:
+        lists = "lists" if plural else "a list"
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"{lists} of {_describe(args[0], plural=True)}"
+        return f"{lists} of {len(args)} {_describe(args[0], plural=True)}"
+    if origin in (dict, Mapping):
+        return "tables" if plural else "a table"
+    return str(getattr(hint, "__name__", hint))
+
+
+__all__ = [
+    "Integration",
+    "MPPIConfig",
+    "SMPPIConfig",
+    "UpdateLaw",
+    "check_field_types",
+    "config_from_dict",
+]

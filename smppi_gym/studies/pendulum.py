@@ -25,6 +25,7 @@ import numpy as np
 
 from smppi_gym.presets import EnvPreset, load_agent_preset
 from smppi_gym.runner.backends import run_episodes
+from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import EpisodeResult
 from smppi_gym.runner.specs import EpisodeSpec
 from smppi_gym.runner.specs import make_specs as runner_specs
@@ -127,10 +128,16 @@ def make_specs(
 
 
 def run_specs(
-    specs: Sequence[EpisodeSpec], folder: Path, workers: int, progress: bool = True
+    specs: Sequence[EpisodeSpec],
+    folder: Path,
+    workers: int,
+    progress: bool = True,
+    source: str = "env preset",
 ) -> list[StudyEpisode]:
-    """Run (or resume from ``folder``) the specs on the comparison runner; ``ValueError``
-    naming the failed episodes if any failed."""
+    """Check the specs (:func:`~smppi_gym.runner.checks.check_specs`, errors naming ``source``,
+    the env preset's file, or the agent preset's), then run (or resume from ``folder``) them on
+    the comparison runner; ``ValueError`` naming the failed episodes if any failed."""
+    check_specs(specs, source)
     episodes, failures, _ = run_episodes(specs, folder, workers=workers, progress=progress)
     if failures:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
@@ -153,7 +160,7 @@ def tune(
             specs += make_specs(
                 preset, [m], ["online_mlp"], preset.tuning_seeds, steps, grid, tag=f"__grid{k}"
             )
-    results = run_specs(specs, out_dir / "tuning_episodes", workers)
+    results = run_specs(specs, out_dir / "tuning_episodes", workers, source=preset.origin)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csv(out_dir / "tuning.csv", [r for r, _, _ in results])
     chosen: dict[str, dict[str, Any]] = {}
@@ -329,7 +336,7 @@ def run_study(
 ) -> list[StudyRow]:
     """Run the study and write ``episodes.csv``, ``costs.npz``, ``table.md`` and the figure(s)."""
     specs = make_specs(preset, methods, models, seeds or preset.seeds, steps, overrides)
-    out = run_specs(specs, out_dir / "episodes", workers)
+    out = run_specs(specs, out_dir / "episodes", workers, source=preset.origin)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [r for r, _, _ in out]
     write_csv(out_dir / "episodes.csv", results)

@@ -1,0 +1,75 @@
+"""Check every episode spec before the first episode runs: the env is built from each distinct
+set of kwargs and reset with each reset option, and each agent is built once against that env's
+spaces. A bad preset value then fails the whole run at once, naming the file and the key,
+instead of failing each of its episodes in a worker (or worse, running)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from smppi_gym.presets import agent_preset_file
+from smppi_gym.runner.specs import EpisodeSpec, agent_table
+
+
+def _reraise(err: ValueError | TypeError, where: str) -> NoReturn:
+    """``err`` (its type kept as ValueError or TypeError) with ``where`` in front."""
+    cls = TypeError if isinstance(err, TypeError) else ValueError
+    raise cls(f"{where}: {err}") from err
+
+
+def _env_spaces(spec: EpisodeSpec, options: list[dict[str, Any]], source: str) -> Any:
+    """Build the spec's env, reset it with each of ``options``; its ``(obs, action)`` spaces."""
+    import gymnasium as gym
+
+    import smppi_gym  # noqa: F401  (registers the envs)
+
+    try:
+        env = gym.make(spec.env_id, **spec.env_kwargs)
+    except (ValueError, TypeError) as err:
+        _reraise(err, f"{source}: env {spec.env_id} with kwargs {spec.env_kwargs}")
+    try:
+        for opt in options:
+            try:
+                env.reset(seed=spec.seed, options=opt)
+            except (ValueError, TypeError) as err:
+                _reraise(err, f"{source}: reset_options {opt}")
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def _check_agent(spec: EpisodeSpec, spaces: Any) -> None:
+    """Build the spec's agent once (configs, models, policy files) against the env's spaces."""
+    from smppi_gym.agents.factory import make_agent_from_table
+
+    where = f"{agent_preset_file(spec.agent)} [{spec.env_id}]"
+    if spec.table_updates:
+        where += f" with the updates {spec.table_updates}"
+    try:
+        make_agent_from_table(
+            spec.env_id,
+            agent_table(spec),
+            name=spec.agent_name,
+            env_kwargs=spec.env_kwargs,
+            spaces=spaces,
+        )
+    except (ValueError, TypeError) as err:
+        _reraise(err, where)
+
+
+def check_specs(specs: Sequence[EpisodeSpec], source: str = "env preset") -> None:
+    """Raise ``ValueError``/``TypeError`` for the first spec whose env kwargs, reset options or
+    agent table cannot work, naming ``source`` (the env preset's file) or the agent preset's
+    file and its env table, then the key and the expected value. Each distinct env (kwargs) and
+    agent (table, env) is built once; nothing runs an episode."""
+    by_env: dict[str, list[EpisodeSpec]] = {}
+    for spec in specs:
+        by_env.setdefault(json.dumps(spec.env_kwargs, sort_keys=True, default=str), []).append(spec)
+    for group in by_env.values():
+        options = list({json.dumps(s.options, sort_keys=True): s.options for s in group}.values())
+        spaces = _env_spaces(group[0], options, source)
+        agents = {(s.agent, s.fingerprint): s for s in group}
+        for spec in agents.values():
+            _check_agent(spec, spaces)
