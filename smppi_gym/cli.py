@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 TRAIN_RL_ENV_PRESET = "pendulum_swingup"
+RESUMABLE = ("compare", "pendulum-study")
+"""Subcommands that keep each finished episode on disk, so a rerun resumes."""
 QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
 
 
@@ -311,9 +313,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except ValueError as err:
+    except (ValueError, TypeError) as err:  # bad input: the message names the file and the key
         print(f"smppi-gym: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Runner episodes are on disk as each finishes (one file each): a rerun resumes.
+        kept = f"; finished episodes are kept in {args.out}" if args.command in RESUMABLE else ""
+        print(f"smppi-gym: interrupted{kept}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -248,8 +248,8 @@ def _find_preset(name_or_path: str, kind: str) -> tuple[str, Path]:
     if path.suffix == ".toml" or path.is_file():
         return path.stem, path
     file = PRESET_ROOT / kind / f"{name_or_path}.toml"
-    if file.is_file():
-        return name_or_path, file
+    if file.is_file():  # resolved: in a checkout, the top-level file that one edits
+        return name_or_path, file.resolve()
     singular = {"envs": "env", "agents": "agent"}[kind]
     raise ValueError(
         f"unknown {singular} preset {name_or_path!r}; valid: {preset_names(kind)} or a .toml path"

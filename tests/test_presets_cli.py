@@ -69,10 +69,9 @@ def test_agent_presets_resolve_by_name_as_from_their_file(name, env_id):
 
 @pytest.mark.parametrize("name", ENV_PRESETS)
 def test_env_presets_load_by_name_as_from_their_file(name):
-    shipped = load_env_preset(name)
-    from_file = load_env_preset(str(ROOT / "envs" / f"{name}.toml"))
-    assert from_file.__dict__ | {"name": name, "source": shipped.source} == shipped.__dict__
-    assert Path(shipped.source).resolve() == Path(from_file.source).resolve()
+    assert load_env_preset(str(ROOT / "envs" / f"{name}.toml")).__dict__ | {"name": name} == (
+        load_env_preset(name).__dict__
+    )
 
 
 def test_env_specific_table_overrides_default(tmp_path):

@@ -28,6 +28,8 @@ def _as_matrix(
 ) -> np.ndarray:
     """A scalar, a diagonal or a full ``(m, m)`` matrix, as an ``(m, m)`` array."""
     arr = np.asarray(value, dtype=np.float64)
+    if arr.size == 0 or m == 0:
+        raise ValueError(f"{name} must be a scalar, a diagonal or a matrix, got {arr.tolist()}")
     if arr.ndim == 0:
         arr = np.eye(m) * float(arr)
     elif arr.ndim == 1:
@@ -202,7 +204,9 @@ def _check_common(cfg: MPPIConfig | SMPPIConfig) -> None:
 
 
 def config_from_dict(cls: type[C], values: Mapping[str, Any], *, source: str = "config") -> C:
-    """Build a config dataclass from a mapping, rejecting unknown keys by name.
+    """Build a config dataclass from a mapping, rejecting unknown keys by name and bad values
+    with ``source.<field>`` in the message (:func:`check_field_types`, then the config's own
+    checks).
 
     Lists (as TOML gives them) become tuples so the frozen dataclass stays hashable.
     """
@@ -213,7 +217,10 @@ def config_from_dict(cls: type[C], values: Mapping[str, Any], *, source: str = "
             f"{source}: unknown key(s) {unknown} for {cls.__name__}; valid keys: {names}"
         )
     check_field_types(cls, values, source=source)
-    return cls(**{k: _tupleize(v) for k, v in values.items()})
+    try:
+        return cls(**{k: _tupleize(v) for k, v in values.items()})
+    except ValueError as err:  # the checks' messages start with the field's name
+        raise ValueError(f"{source}.{err}") from err
 
 
 def _tupleize(value: Any) -> Any:

@@ -25,6 +25,9 @@ def _env_spaces(spec: EpisodeSpec, options: list[dict[str, Any]], source: str) -
 
     import smppi_gym  # noqa: F401  (registers the envs)
 
+    mode = spec.env_kwargs.get("render_mode")
+    if mode is not None and not isinstance(mode, str):  # gymnasium.make calls str methods on it
+        raise TypeError(f"{source}: kwargs render_mode must be a string or absent, got {mode!r}")
     try:
         env = gym.make(spec.env_id, **spec.env_kwargs)
     except (ValueError, TypeError) as err:
