@@ -7,6 +7,12 @@ message)`` per episode; :func:`run_episodes` adds resuming from per-episode file
 function is the same, so both give the same numbers for the same seeds. A failing episode is
 reported with its id and does not stop the others; a worker process that dies is retried in
 isolation so that only the episode that kills it fails.
+
+No process outlives the runner: local workers die with it (:func:`die_with_parent`), and the
+local Ray instance the runner starts shares the driver's fate (Ray starts its GCS and raylet
+with ``PR_SET_PDEATHSIG`` on Linux; their workers exit when the raylet is gone, Ray's two node
+agents within about a minute). Ctrl-C stops the workers at once; finished episodes stay on
+disk and a rerun resumes from them.
 """
 
 from __future__ import annotations
@@ -14,9 +20,10 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +44,81 @@ Done = Callable[[EpisodeSpec, EpisodeResult], None]
 Failed = Callable[[EpisodeSpec, str], None]
 
 
+PR_SET_PDEATHSIG = 1
+"""Linux ``prctl`` option: the signal this process gets when its parent dies."""
+
+
+def die_with_parent(poll_s: float = 1.0) -> None:
+    r"""Make this (worker) process exit when its parent dies, so that a killed comparison leaves
+    no worker finishing its episode and idling for ever.
+
+    On Linux the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); a
+    daemon thread is the portable fallback: it waits on the multiprocessing parent's sentinel
+    (a pipe that closes when the parent dies), or polls ``os.getppid()`` (which changes when an
+    orphan is re-parented) in a process not started by multiprocessing, then ``os._exit``\s."""
+    import ctypes
+    import multiprocessing as mp
+    import signal
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread remains
+            pass
+    parent = mp.parent_process()
+    parent_pid = parent.pid if parent is not None else os.getppid()
+    if os.getppid() != parent_pid:  # the parent died before the prctl above
+        os._exit(1)
+
+    def watch() -> None:
+        if parent is not None:
+            parent.join()
+        else:
+            while os.getppid() == parent_pid:
+                time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
 def _init_worker() -> None:
+    """A worker: one torch thread, dies with the runner, leaves Ctrl-C to it (the runner then
+    stops the workers and keeps what has finished)."""
+    import signal
+
     import torch
 
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Shut ``pool`` down without waiting for the episodes in flight: cancel the queued ones and
+    terminate the workers (an interrupted run keeps only finished episodes; without this the
+    interpreter's exit would wait for the running ones to finish)."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())  # no public API < 3.14
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        proc.terminate()
+    for proc in workers:
+        proc.join(timeout=5)
+
+
+@contextmanager
+def _pool(workers: int, ctx: Any) -> Iterator[ProcessPoolExecutor]:
+    """A pool of ``workers`` spawned processes (:func:`_init_worker`), stopped at once on any
+    exception (Ctrl-C included) and shut down normally otherwise."""
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker)
+    try:
+        yield pool
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_serial(specs: Sequence[EpisodeSpec], done: Done, failed: Failed) -> None:
@@ -66,8 +143,7 @@ def run_local(specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Fa
     ctx = mp.get_context("spawn")
     in_flight: list[EpisodeSpec] = []
     queued: list[EpisodeSpec] = []
-    pool = ProcessPoolExecutor(min(workers, len(specs)), mp_context=ctx, initializer=_init_worker)
-    try:
+    with _pool(min(workers, len(specs)), ctx) as pool:
         futures: dict[Future[EpisodeResult], EpisodeSpec] = {
             pool.submit(run_spec, s): s for s in specs
         }
@@ -90,12 +166,8 @@ def run_local(specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Fa
                 for fut in pending:
                     (in_flight if fut.running() or fut.done() else queued).append(futures[fut])
                 pending = set()
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True, cancel_futures=True)
     for spec in in_flight:  # isolate: one process per episode that was running
-        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker) as single:
+        with _pool(1, ctx) as single:
             try:
                 episode = single.submit(run_spec, spec).result()
             except BrokenProcessPool:
