@@ -49,13 +49,13 @@ PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent(poll_s: float = 1.0) -> None:
-    r"""Make this (worker) process exit when its parent dies, so that a killed comparison leaves
+    """Make this (worker) process exit when its parent dies, so that a killed comparison leaves
     no worker finishing its episode and idling for ever.
 
     On Linux the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); a
     daemon thread is the portable fallback: it waits on the multiprocessing parent's sentinel
     (a pipe that closes when the parent dies), or polls ``os.getppid()`` (which changes when an
-    orphan is re-parented) in a process not started by multiprocessing, then ``os._exit``\s."""
+    orphan is re-parented) in a process not started by multiprocessing, then calls ``os._exit``."""
     import ctypes
     import multiprocessing as mp
     import signal
