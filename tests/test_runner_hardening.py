@@ -290,3 +290,28 @@ def test_fuzz_env_preset_values_are_rejected_by_field_and_file(tmp_path, field, 
         if isinstance(value, list):
             names += [k for v in value if isinstance(v, dict) for k in v]
         check_rejection(err, names, path)
+
+
+def test_figure_titles_read_as_text_and_axes_carry_units(nan_setup):
+    from smppi_gym.runner.figures import _Legend, option_text
+
+    assert option_text({"theta_dot": -2.0}) == "theta_dot = -2"
+    assert option_text({"theta": 3.14159, "theta_dot": 0.5}) == "theta = 3.14159, theta_dot = 0.5"
+    assert option_text({}) == "default reset"
+    tmp, env, agents = nan_setup
+    with pytest.warns(NonFiniteCommandsWarning):
+        run_comparison(env, agents, tmp / "out", workers=1, progress=False, figures=False)
+    from smppi_gym.runner.episodes import load_episode
+
+    episodes = [load_episode(p) for p in sorted((tmp / "out" / "episodes").glob("*.npz"))]
+    legend = _Legend(episodes)
+    assert legend.action_labels == ["torque (N m)"]
+    assert legend.option_text == {0: "theta_dot = 0.5"}
+
+
+def test_an_observation_of_the_wrong_shape_points_at_agent_env_kwargs():
+    from smppi_gym.agents import agent_env_kwargs, check_observation
+
+    assert callable(agent_env_kwargs)
+    with pytest.raises(ValueError, match=r"shape \(15,\), got \(6,\).*agent_env_kwargs"):
+        check_observation(np.zeros(6), (15,), "sac")

@@ -27,10 +27,16 @@ class Agent(Protocol):
 
 
 def check_observation(obs: Any, shape: tuple[int, ...], agent: str) -> np.ndarray:
-    """``obs`` as a float64 array of ``shape``, or ValueError naming the expected shape."""
+    """``obs`` as a float64 array of ``shape``, or ValueError naming the expected shape (and,
+    since a wrong shape usually means an env built without the agent preset's interface kwargs,
+    how to build the env the agent acts in)."""
     arr = np.asarray(obs, dtype=np.float64)
     if arr.shape != shape:
-        raise ValueError(f"{agent}: observation must have shape {shape}, got {arr.shape}")
+        raise ValueError(
+            f"{agent}: observation must have shape {shape}, got {arr.shape}; an agent from a "
+            "preset acts in the env built with smppi_gym.agents.agent_env_kwargs(env_id, "
+            "preset, env_kwargs) (its preset's env_kwargs, e.g. an RL policy's observation mode)"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(
             f"{agent}: observation of shape {shape} must be finite, got {arr.tolist()}"

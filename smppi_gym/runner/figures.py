@@ -3,7 +3,6 @@ agent) plus the env suite's own (:attr:`smppi_gym.suites.Suite.figures`)."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,9 +38,21 @@ class _Legend:
         self.labels = {ep.spec.agent_name: ep.spec.label for ep in episodes}
         self.colors = {a: f"C{i % 10}" for i, a in enumerate(self.agents)}
         self.options = sorted({ep.spec.option_index for ep in episodes})
-        self.option_text = {
-            ep.spec.option_index: json.dumps(ep.spec.options) or "{}" for ep in episodes
-        }
+        self.option_text = {ep.spec.option_index: option_text(ep.spec.options) for ep in episodes}
+        suite = find_suite(episodes[0].spec.env_id)
+        named = suite.action_labels if suite is not None else ()
+        m = _actions(episodes[0]).shape[1]
+        self.action_labels = [named[d] if d < len(named) else f"action[{d}]" for d in range(m)]
+
+
+def option_text(options: dict[str, Any]) -> str:
+    """A reset option as a panel title: ``theta_dot = -2`` (``default reset`` when empty)."""
+    if not options:
+        return "default reset"
+    return ", ".join(
+        f"{k} = {v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{k} = {v}"
+        for k, v in options.items()
+    )
 
 
 def _actions(ep: EpisodeResult) -> np.ndarray:
@@ -74,7 +85,7 @@ def plot_costs(episodes: Sequence[EpisodeResult], out: Path, legend: _Legend) ->
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(panels) :]:
         ax.axis("off")
-    axes[0, 0].set_ylabel("cost per step (clamped at 0.01)")
+    axes[0, 0].set_ylabel("cost per step (minus the reward; clamped at 0.01)")
     axes.flat[len(panels) - 1].legend(fontsize=8)
     fig.suptitle(f"{episodes[0].spec.env_id}: cost per step (mean over seeds)")
     return _save(fig, out / "costs.png")
@@ -108,7 +119,7 @@ def plot_actions(episodes: Sequence[EpisodeResult], out: Path, legend: _Legend) 
         axes[0, j].set_title(f"seed {first_seed}, {legend.option_text[opt]}", fontsize=9)
         axes[-1, j].set_xlabel("time (s)")
     for d in range(m):
-        axes[d, 0].set_ylabel(f"action[{d}]")
+        axes[d, 0].set_ylabel(legend.action_labels[d])
     axes[0, 0].legend(fontsize=8)
     return _save(fig, out / "actions.png")
 
@@ -141,7 +152,8 @@ def plot_spectra(episodes: Sequence[EpisodeResult], out: Path, legend: _Legend) 
     for d in range(m):
         axes[0, d].set_yscale("log")
         axes[0, d].set_xlabel("frequency (Hz)")
-        axes[0, d].set_title(f"amplitude spectrum of action[{d}] / range", fontsize=9)
+        axes[0, d].set_title(f"amplitude spectrum: {legend.action_labels[d]}", fontsize=9)
+        axes[0, d].set_ylabel("amplitude (fraction of the action range)")
         axes[0, d].grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     return _save(fig, out / "spectra.png")

@@ -85,6 +85,8 @@ class Suite:
     figures: FigureHook | None = None
     success: Callable[[np.ndarray], int] | None = None
     default_agents: tuple[str, ...] = field(default=())
+    action_labels: tuple[str, ...] = ()
+    """Per action dimension, its name with its unit (the comparison figures' axis labels)."""
 
 
 _SUITES: dict[str, Suite] = {}

@@ -65,8 +65,11 @@ SUITE = register_suite(
         score=score,
         success=success_step,
         default_agents=("mppi", "smppi", "sac"),
+        action_labels=("torque (N m)",),
     )
 )
 # gymnasium's own pendulum: the same MPC parts (its torque-weighted cost), no success test (its
 # reward is not the swing-up state cost the criterion is defined on).
-CLASSIC_SUITE = register_suite(Suite(env_ids=("Pendulum-v1",), mpc_parts=mpc_parts))
+CLASSIC_SUITE = register_suite(
+    Suite(env_ids=("Pendulum-v1",), mpc_parts=mpc_parts, action_labels=("torque (N m)",))
+)
