@@ -111,7 +111,10 @@ def _cmdline(pid: int) -> bytes:
 
 
 def kill_and_check(
-    proc: subprocess.Popen[str], settle: float = 1.0, within: float = 10.0, spare: tuple = ()
+    proc: subprocess.Popen[str],
+    settle: float = 1.0,
+    within: float = 10.0,
+    spare: tuple[bytes, ...] = (),
 ) -> None:
     """SIGKILL ``proc`` once its workers are inside an episode; every process of its tree but
     those whose command line holds one of ``spare`` must be gone ``within`` seconds."""
@@ -131,7 +134,13 @@ def kill_and_check(
     assert not left(), f"processes outlived the killed comparison: {left()}"
 
 
-def _ray_kill_test(tmp_path: Path, within: float, spare: tuple) -> None:
+def test_sigkill_of_the_comparison_leaves_no_worker_running(tmp_path):
+    proc = start_compare(tmp_path, 1000, "--workers", "2")
+    wait_for(lambda: workers_running(proc, 2, b"spawn_main"), 120, "two workers", proc)
+    kill_and_check(proc)
+
+
+def _ray_kill_test(tmp_path: Path, within: float, spare: tuple[bytes, ...]) -> None:
     pytest.importorskip("ray")
     proc = start_compare(tmp_path, 1000, "--workers", "2", "--backend", "ray")
     # Ray names a worker after its task once it runs one (a worker killed while it still
