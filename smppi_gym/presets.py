@@ -49,7 +49,16 @@ class AgentKind:
 
 AGENT_KINDS: dict[str, AgentKind] = {
     "mpc": AgentKind(
-        ("controller", "label", "model", "config", "training", "cost", "env_kwargs"),
+        (
+            "controller",
+            "label",
+            "model",
+            "model_options",
+            "config",
+            "training",
+            "cost",
+            "env_kwargs",
+        ),
         (("controller", "one of ['mppi', 'smppi']"),),
         "smppi_gym.agents.factory:build_mpc_agent",
     ),

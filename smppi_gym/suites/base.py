@@ -56,12 +56,15 @@ class MPCRequest:
 class MPCParts:
     """The env's share of an MPC agent: the task (planning state from observations), the
     batched ``dynamics(states (K, n), actions (K, m)) -> (K, n)``, the controller's running cost
-    and an optional online learner that the agent feeds with transitions."""
+    an optional online learner that the agent feeds with transitions, and an optional fused
+    ``rollout(state (n,), actions (K, T, m)) -> state cost (K,)`` that the controller runs
+    instead of stepping ``dynamics`` and ``cost`` (the same function, faster)."""
 
     task: MPCTask
     dynamics: Callable[..., Any]
     cost: Callable[..., Any]
     learner: OnlineLearner | None = None
+    rollout: Callable[..., Any] | None = None
 
 
 EpisodeScorer = Callable[[Any], dict[str, float]]

@@ -5,6 +5,7 @@ and corner figures. Everything is built from the env kwargs' :class:`KartScenari
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,22 @@ from smppi_gym.suites.base import AgentRequest, MPCParts, MPCRequest, Suite, reg
 from smppi_gym.suites.kart_figures import CORNERS, figures
 
 KART_ID = "smppi_gym/KartTrack-v0"
+
+
+@dataclass(frozen=True)
+class KartModelOptions:
+    """The ``model_options`` table of a kart MPC preset.
+
+    Attributes:
+        weights: learned model only: the weights to plan with, a path to ``<stem>.pt`` (its
+            ``<stem>.json`` beside it) or the stem of a model shipped in
+            ``smppi_gym/models/weights/``; ``None``: the shipped default.
+        compile: oracle only: ``torch.compile`` the twin's substep (minutes to compile on a
+            small CPU, then faster acts; see ``benchmarks/bench_kart_mpc.py``).
+    """
+
+    weights: str | None = None
+    compile: bool = False
 MODEL_OBSERVATION = {"learned": "paper", "oracle": "full"}
 """The KartTrack observation each kart model plans from."""
 
@@ -89,32 +106,53 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     scenario = scenario_from_env_kwargs(request.env_kwargs)
     _check_config(request.controller, request.values, scenario.params, name)
     cost = KartCost(scenario.course, weights, device=request.device, dtype=request.dtype)
+    options = config_from_dict(
+        KartModelOptions, table.get("model_options", {}), source=f"{name}.model_options"
+    )
     if model_kind == "learned":
-        return _learned_parts(request, scenario.params, cost)
+        if options.compile:
+            raise ValueError(f"{name}.model_options: compile applies to the oracle model only")
+        return _learned_parts(request, scenario.params, cost, options.weights)
+    if options.weights is not None:
+        raise ValueError(f"{name}.model_options: weights apply to the learned model only")
     oracle = OracleKartModel(
         scenario.course,
         scenario.friction,
         scenario.params,
         device=request.device,
         dtype=request.dtype,
+        compile=options.compile,
     )
     return MPCParts(KartFullStateTask(), oracle.step, cost)
 
 
-def _learned_parts(request: MPCRequest, params: Any, cost: Any) -> MPCParts:
-    """The shipped history MLP (trained on this plant, at this control step) and its task."""
-    from smppi_gym.envs.kart.task import KartHistoryTask
-    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
-    from smppi_gym.models.vehicle_training import load_default_vehicle_model
+def _learned_parts(
+    request: MPCRequest, params: Any, cost: Any, weights: str | None
+) -> MPCParts:
+    """A learned history MLP (trained on this plant, at this control step) and its task,
+    planning through the model's fused rollout."""
+    from pathlib import Path
 
-    net, meta = load_default_vehicle_model(plant=params.plant_hash())
+    from smppi_gym.envs.kart.task import KartHistoryTask
+    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel, load_model
+    from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS, WEIGHTS_DIR
+
+    path = DEFAULT_WEIGHTS if weights is None else Path(weights)
+    if weights is not None and path.parent == Path(".") and not path.suffix:
+        path = WEIGHTS_DIR / f"{weights}.pt"  # a shipped model's stem
+    net, meta = load_model(path, plant_hash=params.plant_hash())
     if abs(meta.dt - params.control_dt) > 1e-9:
         raise ValueError(
-            f"{request.name}: the shipped vehicle model steps {meta.dt} s, "
+            f"{request.name}: the vehicle model {path} steps {meta.dt} s, "
             f"the env {params.control_dt} s"
         )
     learned = LearnedVehicleModel(net, dt=meta.dt, device=request.device, dtype=request.dtype)
-    return MPCParts(KartHistoryTask(learned.history, dt=params.control_dt), learned.step, cost)
+
+    def rollout(state: Any, actions: Any) -> Any:
+        return learned.rollout(state, actions, cost)
+
+    task = KartHistoryTask(learned.history, dt=params.control_dt)
+    return MPCParts(task, learned.step, cost, rollout=rollout)
 
 
 def build_reference_driver(request: AgentRequest) -> Any:

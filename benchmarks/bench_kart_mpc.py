@@ -1,0 +1,176 @@
+"""One KartTrack MPC ``act`` at the paper's size, against its compute floor (issue #9, part 2).
+
+Builds the shipped ``mppi`` and ``smppi`` presets for ``smppi_gym/KartTrack-v0`` through the
+agent factory (the learned vehicle model, and the oracle twin with ``--oracle``), drives the
+validation scenario from a standing start with the reference driver for a few seconds so the
+states are realistic, then times ``agent.act`` on the observations that follow. Every variant
+sees the same observations, and calls are interleaved round-robin so load from other processes
+hits them alike; each cell is the median over the rounds.
+
+The floor is the learned network's arithmetic over K x T (the folded network the rollout runs,
+and the paper's network as written: the issue's 3.73 GFLOP at h = 2) at the sgemm rate measured
+in the same process (a 2048^3 float32 matmul). Reported: median act ms, the floor ms, the ratio.
+
+Usage::
+
+    python benchmarks/bench_kart_mpc.py                       # K in {1000, 10000}, learned model
+    python benchmarks/bench_kart_mpc.py --oracle --samples 2000 10000
+    python benchmarks/bench_kart_mpc.py --threads 1 --rounds 5 --out runs/bench/kart_mpc.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import smppi_gym  # noqa: F401  (registers the envs)
+from smppi_gym.agents.factory import make_mpc_agent
+from smppi_gym.agents.reference_driver import ReferenceDriver
+from smppi_gym.envs.kart.scenario import make_scenario
+from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
+from smppi_gym.models.vehicle_training import load_default_vehicle_model
+from smppi_gym.presets import load_agent_preset
+
+KART_ID = "smppi_gym/KartTrack-v0"
+HORIZON = 40
+
+
+def sgemm_rate(size: int = 2048, repeats: int = 5) -> float:
+    """FLOP/s of a float32 ``size^3`` matmul, median of ``repeats``."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2.0 * size**3 / statistics.median(times)
+
+
+def network_flops(samples: int) -> dict[str, float]:
+    """FLOPs of the learned model over ``samples`` x T: as run (folded) and as written."""
+    net, _ = load_default_vehicle_model()
+    folded = LearnedVehicleModel(net).layers
+    per_step_folded = sum(2 * w.shape[0] * w.shape[1] for w, _ in folded)
+    linears = [m for m in net.net if isinstance(m, torch.nn.Linear)]
+    per_step_paper = sum(2 * m.in_features * m.out_features for m in linears)
+    return {
+        "folded": float(per_step_folded * samples * HORIZON),
+        "paper": float(per_step_paper * samples * HORIZON),
+    }
+
+
+def observations(steps: int, warmup_steps: int, oracle: bool) -> list[tuple[np.ndarray, dict]]:
+    """Observations of the validation scenario after ``warmup_steps`` of the reference driver."""
+    kwargs: dict[str, Any] = {"scenario": "validation"}
+    if oracle:
+        kwargs["observation"] = "full"
+    env = gym.make(KART_ID, **kwargs)
+    scenario = make_scenario("validation")
+    driver = ReferenceDriver(scenario.course, scenario.friction, params=scenario.params)
+    driver_env = gym.make(KART_ID, scenario="validation")
+    obs, info = env.reset(seed=0)
+    driver_obs, _ = driver_env.reset(seed=0)
+    seen = []
+    for t in range(warmup_steps + steps):
+        action = driver.act(driver_obs)
+        if t >= warmup_steps:
+            seen.append((obs, info))
+        obs, _, _, _, info = env.step(action)
+        driver_obs, *_ = driver_env.step(action)
+    env.close()
+    driver_env.close()
+    return seen
+
+
+def build(method: str, samples: int, oracle: bool) -> Any:
+    _, table = load_agent_preset(method, KART_ID)
+    env_kwargs: dict[str, Any] = {"scenario": "validation"}
+    if oracle:
+        table = dict(table, model="oracle")
+        env_kwargs["observation"] = "full"
+    return make_mpc_agent(
+        KART_ID,
+        table,
+        name=f"{method}/{'oracle' if oracle else 'learned'}/K={samples}",
+        overrides={"num_samples": samples},
+        env_kwargs=env_kwargs,
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, nargs="+", default=[1000, 10000])
+    parser.add_argument("--methods", nargs="+", default=["mppi", "smppi"])
+    parser.add_argument("--oracle", action="store_true", help="also time the oracle twin")
+    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    models = [False, True] if args.oracle else [False]
+    obs = {m: observations(args.rounds + 2, 30, m) for m in models}
+    agents = {
+        (method, oracle, k): build(method, k, oracle)
+        for method in args.methods
+        for oracle in models
+        for k in args.samples
+    }
+    times: dict[tuple[str, bool, int], list[float]] = {key: [] for key in agents}
+    for key, agent in agents.items():  # warm-up: first calls allocate the buffers
+        agent.reset(seed=0)
+        agent.act(*obs[key[1]][0])
+    keys = list(agents)
+    for r in range(args.rounds):
+        for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
+            o, info = obs[key[1]][r + 1]
+            start = time.perf_counter()
+            agents[key].act(o, info)
+            times[key].append(time.perf_counter() - start)
+    rate = sgemm_rate()
+    rows = []
+    for (method, oracle, k), ts in times.items():
+        flops = network_flops(k)
+        act_ms = 1e3 * statistics.median(ts)
+        floor_ms = 1e3 * flops["folded"] / rate
+        paper_floor_ms = 1e3 * flops["paper"] / rate
+        rows.append(
+            {
+                "method": method,
+                "model": "oracle" if oracle else "learned",
+                "num_samples": k,
+                "horizon": HORIZON,
+                "act_ms": act_ms,
+                "floor_ms": floor_ms,
+                "paper_net_floor_ms": paper_floor_ms,
+                "ratio": act_ms / floor_ms,
+                "ratio_paper_net": act_ms / paper_floor_ms,
+            }
+        )
+    print(f"threads {args.threads}, sgemm {rate / 1e9:.0f} GFLOP/s, load {os.getloadavg()}")
+    print("| method | model | K | act ms | floor ms (folded / paper net) | ratio |")
+    print("|---|---|---|---|---|---|")
+    for row in rows:
+        print(
+            f"| {row['method']} | {row['model']} | {row['num_samples']} | {row['act_ms']:.1f} | "
+            f"{row['floor_ms']:.1f} / {row['paper_net_floor_ms']:.1f} | "
+            f"{row['ratio']:.2f} / {row['ratio_paper_net']:.2f} |"
+        )
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"threads": args.threads, "sgemm_gflops": rate / 1e9, "machine": platform.node()}
+        args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
