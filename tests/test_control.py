@@ -382,7 +382,7 @@ def test_fold_select_of_cat_reads_columns_from_their_producers():
     from torch._decomp import get_decompositions
     from torch.fx.experimental.proxy_tensor import make_fx
 
-    from smppi_gym.control.controllers import _fold_select_of_cat
+    from smppi_gym.control.compile import _fold_select_of_cat
 
     def pendulum_two_steps(x, u):
         return TASK.running_cost(TASK.dynamics(TASK.dynamics(x, u), u), u, 0)

@@ -16,27 +16,26 @@ cost is NaN or infinite get zero weight, and if all of them are, the previous pl
 ``diagnostics.all_nonfinite`` is set.
 
 ``compile_rollout=True`` runs the horizon loop (dynamics, running and terminal cost, all T steps)
-through ``torch.compile`` as one graph; see :func:`compiled_rollout`.
+through ``torch.compile`` as one graph; see :func:`smppi_gym.control.compile.compiled_rollout`.
 """
 
 from __future__ import annotations
 
 import math
-import operator
-import types
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 
+from smppi_gym.control.compile import (
+    Dynamics,
+    Rollout,
+    RunningCost,
+    TerminalCost,
+    compiled_rollout,
+)
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, _as_matrix, _as_vector
-from smppi_gym.control.sgf import SavitzkyGolay
-
-Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-RunningCost = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
-TerminalCost = Callable[[torch.Tensor], torch.Tensor]
+from smppi_gym.control.update_laws import make_update_law
 
 
 @dataclass(frozen=True)
@@ -65,172 +64,6 @@ class Diagnostics:
     all_nonfinite: bool
 
 
-Rollout = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-
-
-def _cat_read(node: torch.fx.Node) -> tuple[Any, Any, Any, Any] | None:
-    """``(source, dim, start, stop)`` if ``node`` reads a range along ``dim`` of ``source``:
-    ``select(source, dim, i)`` and ``unbind(source, dim)[i]`` (``stop`` is ``None``), or
-    ``slice(source, dim, start, stop)`` with step 1; else ``None``."""
-    aten = torch.ops.aten
-    args: Any = node.args
-    if node.target is aten.select.int:
-        return args[0], args[1], args[2], None
-    if node.target is aten.slice.Tensor:
-        # slice.Tensor(self, dim=0, start=None, end=None, step=1)
-        sargs: Any = (*args[1:], *(0, None, None, 1)[len(args) - 1 :])
-        dim, start, stop, step = sargs
-        return (args[0], dim, start or 0, stop) if step == 1 and stop is not None else None
-    if node.target is operator.getitem:
-        unbind = args[0]
-        if isinstance(unbind, torch.fx.Node) and unbind.target is aten.unbind.int:
-            uargs: Any = unbind.args
-            udim = uargs[1] if len(uargs) > 1 else unbind.kwargs.get("dim", 0)
-            return uargs[0], udim, args[1], None
-    return None
-
-
-def _fold_select_of_cat(graph: torch.fx.Graph) -> None:
-    """Rewrite a select, unbind item or slice of ``cat(xs, d)`` along ``d`` that lies within
-    one ``x`` as the same read of that ``x``.
-
-    A dynamics that returns ``torch.stack((theta, theta_dot), -1)`` feeds the next step through
-    ``state[..., 0]``: inductor's CPU backend always materialises the ``cat`` (interleaved,
-    stride 2), which splits the rollout into one loop per step and stops vectorisation. Reading
-    the column straight from its producer leaves one pointwise chain over K. The rewrite is exact
-    (the read only moves to the part that holds the data); anything else is left alone.
-    """
-    aten = torch.ops.aten
-    changed = False
-    for node in list(graph.nodes):
-        found = _cat_read(node) if node.op == "call_function" else None
-        if found is None:
-            continue
-        src, dim, start, stop = found
-        if not (isinstance(src, torch.fx.Node) and src.target is aten.cat.default):
-            continue
-        cat_args: Any = src.args
-        inputs = list(cat_args[0])
-        cat_dim = cat_args[1] if len(cat_args) > 1 else src.kwargs.get("dim", 0)
-        out = src.meta.get("val")
-        vals: list[Any] = [
-            x.meta.get("val") if isinstance(x, torch.fx.Node) else None for x in inputs
-        ]
-        if (
-            out is None
-            or not all(type(v) is int for v in (dim, start, cat_dim))
-            or not (stop is None or type(stop) is int)
-            or any(v is None or v.dim() != out.dim() for v in vals)
-        ):
-            continue
-        nd = out.dim()
-        dim, cat_dim, total = dim % nd, cat_dim % nd, int(out.shape[dim % nd])
-        if dim != cat_dim:
-            continue
-        if stop is None:  # a single index
-            start = start % total
-        else:  # slice bounds, clipped as aten.slice does
-            start, stop = (min(max(b + total if b < 0 else b, 0), total) for b in (start, stop))
-            if stop <= start:
-                continue
-        part, offset = 0, 0
-        while start >= offset + int(vals[part].shape[dim]):
-            offset += int(vals[part].shape[dim])
-            part += 1
-        size = int(vals[part].shape[dim])
-        if stop is not None and stop > offset + size:
-            continue  # the slice spans several parts
-        inp, val = inputs[part], vals[part]
-        inp_args: Any = inp.args
-        if stop is None and inp.target is aten.unsqueeze.default and inp_args[1] % nd == dim:
-            node.replace_all_uses_with(inp_args[0])
-        elif stop is not None and stop - start == size:
-            node.replace_all_uses_with(inp)
-        else:
-            with graph.inserting_before(node):
-                if stop is None:
-                    new = graph.call_function(aten.select.int, (inp, dim, start - offset))
-                    new.meta["val"] = val.select(dim, start - offset)
-                else:
-                    new = graph.call_function(
-                        aten.slice.Tensor, (inp, dim, start - offset, stop - offset)
-                    )
-                    new.meta["val"] = val.narrow(dim, start - offset, stop - start)
-            node.replace_all_uses_with(new)
-        graph.erase_node(node)
-        changed = True
-    if changed:
-        graph.eliminate_dead_code()
-
-
-def compiled_rollout(
-    dynamics: Dynamics,
-    running_cost: RunningCost,
-    terminal_cost: TerminalCost | None,
-    num_samples: int,
-    horizon: int,
-    action_dim: int,
-    device: torch.device,
-    dtype: torch.dtype,
-) -> Rollout:
-    """``(state (n,), actions (K, T, m)) -> state cost (K,)`` as one ``torch.compile`` graph.
-
-    The T steps are unrolled into one graph with the callables inlined, so inductor fuses the
-    whole rollout into one vectorised loop over K (on CPU, one C++ kernel) instead of dispatching
-    a dozen tiny ops per step. The actions are copied into a reused ``(T, m, K)`` buffer (no
-    large allocation, hence no page faults, per call) so that each step's ``(K, m)`` view has
-    contiguous columns, which inductor needs to vectorise.
-
-    Each call of this function makes a new code object, hence its own compile cache (many
-    controllers never hit dynamo's recompile limit). The first rollout compiles (seconds on CPU,
-    about 20 s for the very first compile in a fresh environment; inductor's on-disk cache makes
-    repeats faster); later ones with the same shapes reuse it. The callables are captured now:
-    reassigning ``controller.dynamics`` afterwards does not reach this path.
-    """
-    from torch._inductor.custom_graph_pass import CustomGraphPass, get_hash_for_files
-
-    class FoldSelectOfCat(CustomGraphPass):
-        def __call__(self, graph: torch.fx.Graph) -> None:
-            _fold_select_of_cat(graph)
-
-        def uuid(self) -> Any:
-            # Inductor's on-disk cache keys on this: hash this file, so an edit invalidates it.
-            try:
-                return get_hash_for_files((__file__,), "smppi_gym.fold_select_of_cat")
-            except OSError:
-                return None  # no source to hash: inductor then skips its cache
-
-    def rollout(x0: torch.Tensor, actions_tmk: torch.Tensor) -> torch.Tensor:
-        x = x0.expand(actions_tmk.shape[-1], -1)
-        cost: Any = None
-        for t in range(horizon):
-            a_t = actions_tmk[t].t()
-            x = dynamics(x, a_t)
-            c = running_cost(x, a_t, t)
-            cost = c if cost is None else cost + c
-        if terminal_cost is not None:
-            cost = cost + terminal_cost(x)
-        return cost
-
-    fresh = types.FunctionType(
-        rollout.__code__.replace(), rollout.__globals__, "rollout", None, rollout.__closure__
-    )
-    compiled = torch.compile(
-        fresh, dynamic=False, options={"post_grad_custom_pre_pass": FoldSelectOfCat()}
-    )
-
-    # A normal (not inference) tensor, so that it can be refilled in and out of inference mode.
-    with torch.inference_mode(False):
-        buffer = torch.empty(horizon, action_dim, num_samples, device=device, dtype=dtype)
-
-    def run(state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        buffer.copy_(actions.permute(1, 2, 0))
-        # clone: the state is then always a tensor of the current mode (one graph per mode).
-        return compiled(state.clone(), buffer)
-
-    return run
-
-
 def _clamp_per_dim_(values: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> None:
     """Clamp ``values`` ``(..., m)`` in place to per-dimension bounds ``(m,)``.
 
@@ -250,6 +83,19 @@ def _clamp_per_dim_(values: torch.Tensor, low: torch.Tensor, high: torch.Tensor)
         hi_or_none = None if hi == math.inf else hi
         if lo_or_none is not None or hi_or_none is not None:
             view.clamp_(lo_or_none, hi_or_none)
+
+
+@dataclass(frozen=True)
+class _Update:
+    """What one command computed (fresh copies, not the controller's own tensors); see
+    :class:`Diagnostics` for the fields."""
+
+    nominal: torch.Tensor
+    nominal_actions: torch.Tensor | None
+    weighted_noise: torch.Tensor
+    sample_costs: torch.Tensor
+    weights: torch.Tensor
+    all_nonfinite: bool
 
 
 class _Sampler:
@@ -279,7 +125,6 @@ class _Sampler:
         self.dynamics, self.running_cost, self.terminal_cost = dynamics, running_cost, terminal_cost
         sigma = _as_matrix("noise_sigma", cfg.noise_sigma, m)
         self._tensor = lambda a: torch.as_tensor(np.asarray(a), device=self.device, dtype=dtype)
-        self.sigma = self._tensor(sigma)
         self.sigma_inv = self._tensor(np.linalg.inv(sigma))
         self.noise_chol_t = self._tensor(np.linalg.cholesky(sigma).T)
         # A diagonal Sigma scales each action's noise by its std: one multiply, no matmul.
@@ -299,7 +144,8 @@ class _Sampler:
         self.generator.manual_seed(cfg.seed)
         self.diagnostics: Diagnostics | None = None
         self.last_action: torch.Tensor | None = None
-        self._rollout_fn: Rollout = (
+        # State cost (K,) of action sequences (K, T, m) from a state (n,).
+        self._rollout: Rollout = (
             compiled_rollout(
                 dynamics, running_cost, terminal_cost, self.K, self.T, m, self.device, dtype
             )
@@ -339,10 +185,6 @@ class _Sampler:
         _clamp_per_dim_(samples, low, high)
         eps = torch.sub(samples, mean, out=self._eps)
         return samples, eps
-
-    def _rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """State cost ``(K,)`` of the action sequences ``(K, T, m)`` from ``state`` ``(n,)``."""
-        return self._rollout_fn(state, actions)
 
     def _rollout_eager(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = state.expand(actions.shape[0], -1)
@@ -394,31 +236,21 @@ class _Sampler:
             raise ValueError(f"{name} must be positive semi-definite, got {matrix.tolist()}")
         return self._tensor(matrix)
 
-    def _finish(
-        self,
-        nominal: torch.Tensor,
-        nominal_actions: torch.Tensor | None,
-        weighted: torch.Tensor,
-        costs: torch.Tensor,
-        weights: torch.Tensor,
-        action: torch.Tensor,
-        all_nonfinite: bool,
-        applied: bool,
-    ) -> torch.Tensor:
-        """Record the diagnostics (``nominal`` and ``nominal_actions`` are fresh copies made by
-        the caller) and return ``action``; the controller keeps its own copy, so the caller may
-        modify what it gets."""
+    def _finish(self, update: _Update, action: torch.Tensor, applied: bool) -> torch.Tensor:
+        """Record the diagnostics of ``update`` and return ``action`` ``(m,)``; the controller
+        keeps its own copy, so the caller may modify what it gets. ``applied``: the action is
+        taken (the plan was shifted), so it becomes the last applied action."""
         kept = action.clone()
-        ess = 0.0 if all_nonfinite else float(1.0 / (weights**2).sum())
+        ess = 0.0 if update.all_nonfinite else float(1.0 / (update.weights**2).sum())
         self.diagnostics = Diagnostics(
-            nominal=nominal,
-            nominal_actions=nominal_actions,
-            weighted_noise=weighted,
-            sample_costs=costs,
-            weights=weights,
+            nominal=update.nominal,
+            nominal_actions=update.nominal_actions,
+            weighted_noise=update.weighted_noise,
+            sample_costs=update.sample_costs,
+            weights=update.weights,
             effective_sample_size=ess,
             action=kept,
-            all_nonfinite=all_nonfinite,
+            all_nonfinite=update.all_nonfinite,
         )
         if applied:
             self.last_action = kept
@@ -474,17 +306,7 @@ class MPPI(_Sampler):
             self.action_high,
         )
         self.action_diff_weight = self._weight_matrix(cfg.action_diff_weight, "action_diff_weight")
-        self.sgf: SavitzkyGolay | None = None
-        if cfg.update_law != "plain":
-            history = cfg.sgf_window if cfg.update_law == "sgf_control" else 0
-            self.sgf = SavitzkyGolay(
-                self.T,
-                window=cfg.sgf_window,
-                order=cfg.sgf_order,
-                history=history,
-                device=self.device,
-                dtype=dtype,
-            )
+        self.update_law = make_update_law(cfg, self.T, self.device, dtype)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -514,22 +336,15 @@ class MPPI(_Sampler):
         weights, all_nonfinite = self._weights(costs)
         weighted = torch.einsum("k,ktm->tm", weights, eps)
         if not all_nonfinite:
-            law = self.config.update_law
-            if law == "plain":
-                new_u = self.U + weighted
-            elif law == "sgf_noise":
-                assert self.sgf is not None
-                new_u = self.U + self.sgf(weighted)
-            else:
-                assert self.sgf is not None
-                new_u = self.sgf(self.U + weighted, past=self.applied_history)
+            new_u = self.update_law(self.U, weighted, self.applied_history)
             self.U = torch.clamp(new_u, self.action_low, self.action_high)
         action = self.U[0].clone()
         nominal = self.U.clone()
         if shift:
             self.applied_history = torch.cat((self.applied_history[1:], action[None]), dim=0)
             self.U = torch.cat((self.U[1:], self.initial_action[None]), dim=0)
-        return self._finish(nominal, None, weighted, costs, weights, action, all_nonfinite, shift)
+        update = _Update(nominal, None, weighted, costs, weights, all_nonfinite)
+        return self._finish(update, action, shift)
 
 
 class SMPPI(_Sampler):
@@ -628,9 +443,8 @@ class SMPPI(_Sampler):
             self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])), dim=0)
             # The new last plan step holds the last action: a zero derivative from there.
             self.A = torch.cat((self.A[1:], self.A[-1:]), dim=0)
-        return self._finish(
-            nominal_u, nominal_a, weighted, costs, weights, action, all_nonfinite, shift
-        )
+        update = _Update(nominal_u, nominal_a, weighted, costs, weights, all_nonfinite)
+        return self._finish(update, action, shift)
 
 
 Controller = MPPI | SMPPI
