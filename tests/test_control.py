@@ -201,13 +201,18 @@ def test_both_readings_differ_and_offset_moves_by_u_dt():
     torch.testing.assert_close(d.nominal_actions, (torch.cumsum(d.nominal, 0) * 0.05).clamp(-2, 2))
 
 
-def test_raising_omega_does_not_raise_mean_action_change():
+@pytest.mark.parametrize("integration", ["offset", "cumulative"])
+def test_omega_smooths_smppi_near_upright(integration):
+    # Near upright, where SMPPI with and without Omega balances: Omega lowers the chatter. (A
+    # large weight, e.g. 30, keeps the pendulum from being caught at all; the paper's point about
+    # ad-hoc costs fighting the sampling, seen in the study rather than asserted here.)
     changes = []
-    for omega in (0.0, 1.0, 30.0):
-        actions, _ = closed_loop(pendulum_smppi(omega=omega, integration="cumulative"), steps=100)
+    for omega in (0.0, 1.0):
+        ctrl = pendulum_smppi(omega=omega, integration=integration)
+        actions, x = closed_loop(ctrl, steps=100, x0=(0.2, 0.0))
+        assert TASK.state_cost(x.numpy()) < 0.1
         changes.append(float((actions[1:] - actions[:-1]).abs().mean()))
-    assert changes[0] >= changes[1] >= changes[2], changes
-    assert changes[2] < 0.8 * changes[0], changes
+    assert changes[1] < 0.9 * changes[0], changes
 
 
 def test_action_difference_cost_smooths_mppi():
@@ -453,25 +458,6 @@ def test_compiled_rollout_with_cat_dynamics_and_terminal_cost():
     for _ in range(3):
         x = torch.tensor([1.0, -0.5])
         torch.testing.assert_close(compiled.command(x), eager.command(x), rtol=1e-4, atol=1e-5)
-
-
-def test_per_dimension_clamp_matches_tensor_clamp():
-    from smppi_gym.control.controllers import _clamp_per_dim_
-
-    values = torch.randn(50, 7, 3) * 5
-    low = torch.tensor([-1.0, -np.inf, -2.0])
-    high = torch.tensor([1.0, 3.0, np.inf])
-    expected = torch.clamp(values, low, high)
-    _clamp_per_dim_(values, low, high)
-    assert torch.equal(values, expected)
-    shared = torch.randn(20, 4, 2) * 5
-    expected = torch.clamp(shared, torch.tensor([-2.0, -2.0]), torch.tensor([2.0, 2.0]))
-    _clamp_per_dim_(shared, torch.tensor([-2.0, -2.0]), torch.tensor([2.0, 2.0]))
-    assert torch.equal(shared, expected)
-    free = torch.randn(5, 2)
-    before = free.clone()
-    _clamp_per_dim_(free, torch.full((2,), -np.inf), torch.full((2,), np.inf))
-    assert torch.equal(free, before)
 
 
 def test_the_returned_action_is_the_callers_to_modify():

@@ -21,12 +21,12 @@ through ``torch.compile`` as one graph; see :func:`smppi_gym.control.compile.com
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from smppi_gym.control.bounds import Box, make_integration
 from smppi_gym.control.compile import (
     Dynamics,
     Rollout,
@@ -62,27 +62,6 @@ class Diagnostics:
     effective_sample_size: float
     action: torch.Tensor
     all_nonfinite: bool
-
-
-def _clamp_per_dim_(values: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> None:
-    """Clamp ``values`` ``(..., m)`` in place to per-dimension bounds ``(m,)``.
-
-    Scalar bounds are an order of magnitude faster than broadcast tensor bounds on CPU (49 us
-    against 564 us for 400 000 values), so each dimension, or all at once when they share
-    bounds, is clamped with Python floats. Infinite bounds are skipped.
-    """
-    lows, highs = low.tolist(), high.tolist()
-    if len(set(lows)) == 1 and len(set(highs)) == 1:
-        groups = [(values, lows[0], highs[0])]
-    else:
-        groups = [
-            (values[..., i], lo, hi) for i, (lo, hi) in enumerate(zip(lows, highs, strict=True))
-        ]
-    for view, lo, hi in groups:
-        lo_or_none = None if lo == -math.inf else lo
-        hi_or_none = None if hi == math.inf else hi
-        if lo_or_none is not None or hi_or_none is not None:
-            view.clamp_(lo_or_none, hi_or_none)
 
 
 @dataclass(frozen=True)
@@ -133,9 +112,9 @@ class _Sampler:
         # Per-call (K, T, m) buffers, reused so that no large temporary is allocated (and
         # page-faulted) on every command; nothing that outlives a call refers to them.
         self._noise = torch.empty((self.K, self.T, self.m), device=self.device, dtype=dtype)
-        self._eps = torch.empty_like(self._noise)
         self.action_low = self._tensor(_as_vector("action_low", cfg.action_low, m))
         self.action_high = self._tensor(_as_vector("action_high", cfg.action_high, m))
+        self.action_box = Box(self.action_low, self.action_high)
         gamma = cfg.temperature if cfg.control_cost_weight is None else cfg.control_cost_weight
         self.gamma = float(gamma)
         # The zero-mean samples are the last ones, so the shapes stay static.
@@ -171,20 +150,16 @@ class _Sampler:
             return z.mul_(self.noise_std)
         return z.copy_(z @ self.noise_chol_t)
 
-    def _perturb(
-        self, mean: torch.Tensor, centre: torch.Tensor, low: torch.Tensor, high: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Clamped samples around ``mean`` ``(T, m)`` (the last ``num_zero_mean`` around
-        ``centre`` ``(m,)``) and their noise relative to ``mean``, both ``(K, T, m)``, computed
-        in place in the reused buffers."""
+    def _sample(self, mean: torch.Tensor, centre: torch.Tensor, box: Box) -> torch.Tensor:
+        """Samples ``(K, T, m)`` around ``mean`` ``(T, m)`` (the last ``num_zero_mean`` around
+        ``centre`` ``(m,)``), clamped to ``box``, in the reused buffer (valid until the next
+        call)."""
         samples = self._sample_noise()
         split = self.K - self.num_zero_mean
         samples[:split].add_(mean)
         if self.num_zero_mean:
             samples[split:].add_(centre)
-        _clamp_per_dim_(samples, low, high)
-        eps = torch.sub(samples, mean, out=self._eps)
-        return samples, eps
+        return box.clamp_(samples)
 
     def _rollout_eager(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = state.expand(actions.shape[0], -1)
@@ -307,6 +282,7 @@ class MPPI(_Sampler):
         )
         self.action_diff_weight = self._weight_matrix(cfg.action_diff_weight, "action_diff_weight")
         self.update_law = make_update_law(cfg, self.T, self.device, dtype)
+        self._eps = torch.empty_like(self._noise)  # the clamped noise g(V) - U, per call
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -325,7 +301,8 @@ class MPPI(_Sampler):
         ``shift=False`` keeps the plan in place, for extra optimisation iterations at one state.
         """
         x0 = self._validate_state(state)
-        samples, eps = self._perturb(self.U, self.prior_mean, self.action_low, self.action_high)
+        samples = self._sample(self.U, self.prior_mean, self.action_box)
+        eps = torch.sub(samples, self.U, out=self._eps)
         costs = (
             self._rollout(x0, samples)
             + self._control_cost(self.U - self.prior_mean, eps)
@@ -386,6 +363,10 @@ class SMPPI(_Sampler):
         self.derivative_high = self._tensor(
             _as_vector("derivative_high", cfg.derivative_high, self.m)
         )
+        self.derivative_box = Box(self.derivative_low, self.derivative_high)
+        self.integration = make_integration(
+            cfg.integration, self.dt, self.action_box, (self.K, self.T, self.m), self._noise
+        )
         self.zero_derivative = torch.zeros(self.m, device=self.device, dtype=dtype)
         init = 0.0 if cfg.initial_action is None else cfg.initial_action
         self.initial_action = torch.clamp(
@@ -405,25 +386,14 @@ class SMPPI(_Sampler):
         self.last_action = None
         self.diagnostics = None
 
-    def _integrate(self, derivatives: torch.Tensor) -> torch.Tensor:
-        """Actions from derivative sequences ``(..., T, m)`` under the configured reading."""
-        if self.config.integration == "offset":
-            actions = torch.add(self.A, derivatives, alpha=self.dt)
-        else:
-            start = self.initial_action if self.last_action is None else self.last_action
-            actions = torch.cumsum(derivatives, dim=-2).mul_(self.dt).add_(start)
-        _clamp_per_dim_(actions, self.action_low, self.action_high)
-        return actions
-
     @torch.inference_mode()
     def command(self, state: torch.Tensor | np.ndarray, *, shift: bool = True) -> torch.Tensor:
         """Plan from ``state`` ``(n,)`` and return the first action ``(m,)``; shifts U and A
         unless ``shift=False`` (extra optimisation iterations at one state)."""
         x0 = self._validate_state(state)
-        derivs, eps = self._perturb(
-            self.U, self.zero_derivative, self.derivative_low, self.derivative_high
-        )
-        actions = self._integrate(derivs)
+        start = self.initial_action if self.last_action is None else self.last_action
+        derivs = self._sample(self.U, self.zero_derivative, self.derivative_box)
+        actions, eps = self.integration.samples(derivs, self.U, self.A, start)
         costs = (
             self._rollout(x0, actions)
             + self._control_cost(self.U, eps)
@@ -432,11 +402,8 @@ class SMPPI(_Sampler):
         weights, all_nonfinite = self._weights(costs)
         weighted = torch.einsum("k,ktm->tm", weights, eps)
         if not all_nonfinite:
-            self.U = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
-            if self.config.integration == "offset":
-                self.A = torch.clamp(self.A + self.U * self.dt, self.action_low, self.action_high)
-            else:
-                self.A = self._integrate(self.U)
+            new_u = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
+            self.U, self.A = self.integration.plan(new_u, self.A, start)
         action = self.A[0].clone()
         nominal_u, nominal_a = self.U.clone(), self.A.clone()
         if shift:
