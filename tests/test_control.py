@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -358,6 +360,36 @@ def test_smppi_rejects_bad_derivative_bounds_and_dt():
         SMPPIConfig(dt=0.0)
     with pytest.raises(ValueError, match="integration"):
         SMPPIConfig(integration="euler")
+
+
+@pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])
+@pytest.mark.parametrize(
+    ("field", "callables", "expected"),
+    [
+        ("running_cost", {"running_cost": lambda x, u, t: (x**2).sum()}, r"\(K,\) = \(300,\)"),
+        ("running_cost", {"running_cost": lambda x, u, t: x[:, :1] ** 2}, r"got shape \(300, 1\)"),
+        ("running_cost", {"running_cost": lambda x, u, t: 1.0}, "got float"),
+        ("terminal_cost", {"terminal_cost": lambda x: x**2}, r"\(K,\) = \(300,\)"),
+        ("dynamics", {"dynamics": lambda x, u: x[:, 0]}, r"\(K, n\) = \(300, 2\)"),
+    ],
+)
+def test_callables_returning_the_wrong_shape_are_named(factory, field, callables, expected):
+    ctrl = factory()
+    ctrl = type(ctrl)(
+        callables.get("dynamics", TASK.dynamics),
+        callables.get("running_cost", TASK.running_cost),
+        ctrl.config,
+        terminal_cost=callables.get("terminal_cost"),
+        action_dim=1,
+    )
+    plan = ctrl.U.clone()
+    state = ctrl.generator.get_state()
+    with pytest.raises(ValueError, match=field) as info:
+        ctrl.command(torch.tensor([np.pi, 0.0]))
+    assert re.search(expected, str(info.value)), info.value
+    # Nothing moved: the plan, the generator and the history are as before.
+    assert torch.equal(ctrl.U, plan) and torch.equal(ctrl.generator.get_state(), state)
+    assert ctrl.last_action is None and ctrl.diagnostics is None
 
 
 def test_state_validation():

@@ -64,6 +64,15 @@ class Diagnostics:
     all_nonfinite: bool
 
 
+def _check_shape(
+    name: str, value: object, expected: tuple[int, ...], symbols: str = "(K,)"
+) -> None:
+    shape = getattr(value, "shape", None)
+    if shape is None or tuple(shape) != expected:
+        got = f"shape {tuple(shape)}" if shape is not None else type(value).__name__
+        raise ValueError(f"{name} must return shape {symbols} = {expected}, got {got}")
+
+
 @dataclass(frozen=True)
 class _Update:
     """What one command computed (fresh copies, not the controller's own tensors); see
@@ -123,6 +132,7 @@ class _Sampler:
         self.generator.manual_seed(cfg.seed)
         self.diagnostics: Diagnostics | None = None
         self.last_action: torch.Tensor | None = None
+        self._callables_checked = False
         # State cost (K,) of action sequences (K, T, m) from a state (n,).
         self._rollout: Rollout = (
             compiled_rollout(
@@ -139,6 +149,24 @@ class _Sampler:
         if not torch.isfinite(x).all():
             raise ValueError(f"state must be finite, got {x.tolist()}")
         return x
+
+    def _check_callables(self, x0: torch.Tensor, action: torch.Tensor) -> None:
+        """On the first command, run each callable once on ``x0`` ``(n,)`` and ``action``
+        ``(m,)``, repeated K times, and name the one whose result has the wrong shape.
+
+        A scalar cost would broadcast silently (every sample scores alike, so the controller
+        never steers) and a ``(K, 1)`` one would fail deep inside an einsum. Later commands skip
+        this: the shapes are static.
+        """
+        if self._callables_checked:
+            return
+        k, n = self.K, x0.shape[0]
+        x1 = self.dynamics(x0.expand(k, n), action.expand(k, self.m))
+        _check_shape("dynamics", x1, (k, n), "(K, n)")
+        _check_shape("running_cost", self.running_cost(x1, action.expand(k, self.m), 0), (k,))
+        if self.terminal_cost is not None:
+            _check_shape("terminal_cost", self.terminal_cost(x1), (k,))
+        self._callables_checked = True
 
     def _sample_noise(self) -> torch.Tensor:
         """``(K, T, m)`` Gaussian noise with covariance Sigma from the controller's generator.
@@ -301,6 +329,7 @@ class MPPI(_Sampler):
         ``shift=False`` keeps the plan in place, for extra optimisation iterations at one state.
         """
         x0 = self._validate_state(state)
+        self._check_callables(x0, self.U[0])
         samples = self._sample(self.U, self.prior_mean, self.action_box)
         eps = torch.sub(samples, self.U, out=self._eps)
         costs = (
@@ -391,6 +420,7 @@ class SMPPI(_Sampler):
         """Plan from ``state`` ``(n,)`` and return the first action ``(m,)``; shifts U and A
         unless ``shift=False`` (extra optimisation iterations at one state)."""
         x0 = self._validate_state(state)
+        self._check_callables(x0, self.A[0])
         start = self.initial_action if self.last_action is None else self.last_action
         derivs = self._sample(self.U, self.zero_derivative, self.derivative_box)
         actions, eps = self.integration.samples(derivs, self.U, self.A, start)
