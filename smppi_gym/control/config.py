@@ -114,7 +114,9 @@ class SMPPIConfig:
         num_samples, horizon, temperature, seed: as in :class:`MPPIConfig`.
         noise_sigma: Sigma of the derivative noise, in (action units / s)^2.
         derivative_low, derivative_high: bounds on the sampled derivative (action units / s).
-        action_low, action_high: bounds on the integrated actions (``g_a``).
+        action_low, action_high: bounds on the integrated actions (``g_a``), applied at every
+            step of the integration, to the samples and to the plan alike; the derivative plan
+            U is then re-derived from the clipped actions, so it never winds up past a bound.
         dt: s per plan step; a derivative v changes the action by ``v * dt``. The authors' code
             has no dt (dt = 1 in per-step units): to reuse per-step values at a step of ``dt``,
             divide the bounds and the noise standard deviation by ``dt`` (Sigma by ``dt**2``).
@@ -124,12 +126,17 @@ class SMPPIConfig:
             sample's actions (cost per action unit^2): scalar, diagonal or matrix; ``0`` is
             SMPPI without Omega.
         include_last_action: start Omega at t = 0 with the last applied action as a_{-1}.
-        integration: how a sampled derivative becomes an action.
-            ``offset``: a_t^k = a_t + v_t^k dt, a per-timestep offset from the nominal actions,
-            as in the authors' code and pytorch_mppi; the update is A += U dt.
-            ``cumulative``: a_t^k = a_{t-1}^k + v_t^k dt from the last applied action, so the
-            nominal A is the running sum of U from that action and every applied change obeys
-            ``|a_t - a_{t-1}| <= derivative bound * dt``.
+        integration: how a sampled derivative becomes an action (``clip`` to the action
+            bounds; both readings use the derivative each sample really realised after the
+            clip, ``eps_bar = v^ - U``, in the weighted update).
+            ``offset``: a_t^k = clip(a_t + v_t^k dt), a per-timestep offset from the nominal
+            actions, as in the authors' code and pytorch_mppi; the update is
+            A' = clip(A + U' dt), then U' = (A' - A) / dt.
+            ``cumulative``: a_t^k = clip(a_{t-1}^k + v_t^k dt) step by step from the last
+            applied action a_{-1}, so the nominal A is the clipped running sum of U from that
+            action, U_t = (A_t - A_{t-1}) / dt, and every applied change obeys
+            ``|a_t - a_{t-1}| <= derivative bound * dt`` (the clip only shortens a step, if
+            the derivative bounds contain 0).
         zero_mean_fraction: share of samples with derivative noise around zero.
         initial_action: the action the nominal A starts from on reset (defaults to 0, clipped to
             the bounds).

@@ -9,6 +9,9 @@ Callables (all batched over the K samples, any device and dtype the controller u
   The current state cannot be changed by any action, so leaving it out changes no weight.
 - ``terminal_cost(states (K, n)) -> (K,)``: optional, on ``x_T``.
 
+The first command runs each callable once and raises a ``ValueError`` naming the one that
+returns another shape. The actions a callable sees may be non-contiguous views.
+
 One call of ``command(state)`` runs under ``torch.inference_mode``; it samples, rolls out,
 reweights, updates the plan, returns the first
 action and shifts the plan (warm start). It never returns a non-finite action: samples whose
@@ -357,10 +360,22 @@ class SMPPI(_Sampler):
     """SMPPI: sampling on the action derivative U, integrated into actions A
     (see :class:`~smppi_gym.control.config.SMPPIConfig` for both readings of the integration).
 
-    Each command: V = clamp(U + eps) to the derivative bounds (the zero-mean share: clamp(eps)),
-    eps_bar = V - U, sampled actions a^k = g_a(A + V dt) (``offset``) or
-    g_a(a_{-1} + cumsum(V) dt) (``cumulative``), C = S(a^k) + Omega(a^k) + gamma sum u' Sigma^-1
-    eps_bar, U += sum w eps_bar, A updated accordingly, apply a_0, shift both.
+    Each command: V = clamp(U + eps) to the derivative bounds (the zero-mean share: clamp(eps));
+    sampled actions a^k = clip(A + V dt) (``offset``) or, step by step from the last applied
+    action a_{-1}, a_t^k = clip(a_{t-1}^k + v_t^k dt) (``cumulative``); the realised derivatives
+    v^ (``(a^k - A) / dt``, or ``(a_t^k - a_{t-1}^k) / dt``) give eps_bar = v^ - U;
+    C = S(a^k) + Omega(a^k) + gamma sum_t u_t' Sigma^-1 eps_bar_t; U' = clamp(U + sum_k w_k
+    eps_bar_k), integrated into A the same way (clipped), and U re-derived from the clipped A
+    (``(A' - A) / dt``, or ``(A_t - A_{t-1}) / dt`` with A_{-1} = a_{-1}); apply a_0; shift both
+    (U gets a zero last step, A repeats its last action, so U stays A's derivative).
+
+    Bounded integration: no sample and no plan ever holds an action outside the action bounds,
+    and U is always the true derivative of A, so the plan cannot wind up past a bound (a plan on
+    the bound has U = 0 there and leaves it as soon as the samples that step off weigh more).
+    Since the weights sum to 1, U + sum w eps_bar is the weighted mean of the samples' realised
+    derivatives: the update itself stays inside the bounds. With every action bound infinite
+    the arithmetic is the plain one (cumulative sum; eps_bar = V - U), bit for bit. The readings
+    live in :mod:`smppi_gym.control.bounds`.
     """
 
     def __init__(
