@@ -109,7 +109,7 @@ class _Sampler:
             if action_dim is not None
             else (1 if sigma_arr.ndim == 0 else sigma_arr.shape[0])
         )
-        self.cfg = cfg
+        self.temperature = float(cfg.temperature)
         self.m = m
         self.K, self.T = cfg.num_samples, cfg.horizon
         self.device, self.dtype = torch.device(device), dtype
@@ -231,7 +231,7 @@ class _Sampler:
             return torch.zeros_like(costs), True
         costs = torch.where(finite, costs, torch.full_like(costs, torch.inf))
         beta = costs.min()
-        weights = torch.softmax(-(costs - beta) / self.cfg.temperature, dim=0)
+        weights = torch.softmax(-(costs - beta) / self.temperature, dim=0)
         return weights, False
 
     def _weight_matrix(self, value: object, name: str) -> torch.Tensor | None:
