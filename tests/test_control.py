@@ -499,3 +499,30 @@ def test_the_returned_action_is_the_callers_to_modify():
     action.numpy()[:] = 123.0  # a numpy view shares the tensor's memory
     assert torch.equal(ctrl.diagnostics.action, kept)
     assert torch.equal(ctrl.last_action, kept)
+
+
+def test_a_fused_rollout_replaces_the_horizon_loop_and_excludes_compiling():
+    """``rollout=`` is what the controller scores samples with; combined with
+    ``compile_rollout`` it is refused."""
+
+    def dynamics(x, a):
+        return x + a
+
+    def cost(x, a, t):
+        return (x[:, 0] - 1.0) ** 2
+
+    calls = []
+
+    def rollout(state, actions):
+        calls.append(actions.shape)
+        return ((state[0] + actions.cumsum(1)[..., 0] - 1.0) ** 2).sum(1)
+
+    cfg = MPPIConfig(num_samples=64, horizon=5, noise_sigma=0.3, seed=0)
+    fused = MPPI(dynamics, cost, cfg, rollout=rollout, dtype=torch.float64)
+    plain = MPPI(dynamics, cost, cfg, dtype=torch.float64)
+    for _ in range(3):
+        a, b = fused.command(torch.zeros(1)), plain.command(torch.zeros(1))
+        torch.testing.assert_close(a, b)
+    assert calls == [(64, 5, 1)] * 3
+    with pytest.raises(ValueError, match="either rollout= or compile_rollout"):
+        MPPI(dynamics, cost, cfg, rollout=rollout, compile_rollout=True)

@@ -4,6 +4,7 @@ oracle twin and returns a finite action inside the action box; the factory's che
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import smppi_gym  # noqa: F401
 from smppi_gym.agents import MPCAgent, make_agent
@@ -151,3 +152,56 @@ def test_an_off_track_reset_restarts_the_plan_but_not_the_generator(name):
     np.testing.assert_array_equal(after, fresh(draws).act(obs, reset_info))
     assert not np.array_equal(after, fresh().act(obs, reset_info))  # the generator ran on
     assert not np.array_equal(twin.act(obs, info), after)  # without the flag the plan carries
+
+
+@pytest.mark.parametrize("name", ["mppi", "smppi"])
+def test_the_learned_agent_plans_through_the_fused_rollout_to_the_same_actions(name):
+    """The kart suite hands the learned model's fused rollout to the controller; in float64 the
+    agent then acts as the step-by-step loop does (same seed, same observations)."""
+    _, table = load_agent_preset(name, KART_ID)
+    fused = make_mpc_agent(
+        KART_ID, table, overrides=SMALL, env_kwargs=ENV_KWARGS, dtype=torch.float64
+    )
+    stepped = make_mpc_agent(
+        KART_ID, table, overrides=SMALL, env_kwargs=ENV_KWARGS, dtype=torch.float64
+    )
+    assert fused.controller._rollout != fused.controller._rollout_eager
+    stepped.controller._rollout = stepped.controller._rollout_eager
+    env = gym.make(KART_ID, **ENV_KWARGS)
+    obs, info = env.reset(seed=0)
+    fused.reset(seed=3)
+    stepped.reset(seed=3)
+    for _ in range(5):
+        a, b = fused.act(obs, info), stepped.act(obs, info)
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+        obs, _, _, _, info = env.step(a)
+    env.close()
+
+
+def test_model_options_choose_the_weights_and_reject_what_does_not_apply(tmp_path):
+    _, table = load_agent_preset("mppi", KART_ID)
+    default = make_mpc_agent(KART_ID, table, overrides=SMALL, env_kwargs=ENV_KWARGS)
+    named = make_mpc_agent(
+        KART_ID,
+        dict(table, model_options={"weights": "vehicle_mlp"}),
+        overrides=SMALL,
+        env_kwargs=ENV_KWARGS,
+    )
+    assert named.task.history == default.task.history
+    with pytest.raises(ValueError, match=r"model_options: unknown key\(s\) \['weight'\]"):
+        make_mpc_agent(KART_ID, dict(table, model_options={"weight": "x"}), overrides=SMALL)
+    with pytest.raises(ValueError, match="compile applies to the oracle model only"):
+        make_mpc_agent(KART_ID, dict(table, model_options={"compile": True}), overrides=SMALL)
+    with pytest.raises(ValueError, match="weights apply to the learned model only"):
+        make_mpc_agent(
+            KART_ID,
+            dict(table, model="oracle", model_options={"weights": "vehicle_mlp"}),
+            overrides=SMALL,
+            env_kwargs={"observation": "full"},
+        )
+    with pytest.raises(ValueError, match=r"missing\.pt"):
+        make_mpc_agent(
+            KART_ID,
+            dict(table, model_options={"weights": str(tmp_path / "missing.pt")}),
+            overrides=SMALL,
+        )

@@ -13,7 +13,7 @@ from smppi_gym.agents.base import Agent
 from smppi_gym.agents.mpc import MPCAgent
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, config_from_dict
 from smppi_gym.control.controllers import MPPI, SMPPI
-from smppi_gym.suites.base import AgentRequest
+from smppi_gym.suites.base import AgentRequest, MPCParts
 
 CONTROLLERS = ("mppi", "smppi")
 
@@ -45,14 +45,7 @@ def make_mpc_agent(
     )
     parts = suite.mpc_parts(request)
     controller = _make_controller(
-        controller_kind,
-        parts.dynamics,
-        parts.cost,
-        values,
-        action_dim=parts.task.action_dim,
-        name=name,
-        device=device,
-        dtype=dtype,
+        controller_kind, parts, values, name=name, device=device, dtype=dtype
     )
     return MPCAgent(controller, parts.task, learner=parts.learner, name=name)
 
@@ -65,21 +58,16 @@ def _controller_kind(table: dict[str, Any], name: str) -> str:
 
 
 def _make_controller(
-    kind: str,
-    dynamics: Any,
-    running_cost: Any,
-    values: dict[str, Any],
-    *,
-    action_dim: int,
-    name: str,
-    device: torch.device | str,
-    dtype: torch.dtype,
+    kind: str, parts: MPCParts, values: dict[str, Any], **kwargs: Any
 ) -> MPPI | SMPPI:
+    """The controller of ``kind`` on the suite's ``parts``; ``kwargs``: name, device, dtype."""
+    name = kwargs.pop("name")
+    common = {"action_dim": parts.task.action_dim, "rollout": parts.rollout, **kwargs}
     if kind == "mppi":
         cfg = config_from_dict(MPPIConfig, values, source=f"{name}.config")
-        return MPPI(dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype)
+        return MPPI(parts.dynamics, parts.cost, cfg, **common)
     scfg = config_from_dict(SMPPIConfig, values, source=f"{name}.config")
-    return SMPPI(dynamics, running_cost, scfg, action_dim=action_dim, device=device, dtype=dtype)
+    return SMPPI(parts.dynamics, parts.cost, scfg, **common)
 
 
 def build_mpc_agent(request: AgentRequest) -> Agent:

@@ -18,8 +18,12 @@ action and shifts the plan (warm start). It never returns a non-finite action: s
 cost is NaN or infinite get zero weight, and if all of them are, the previous plan is kept and
 ``diagnostics.all_nonfinite`` is set.
 
-``compile_rollout=True`` runs the horizon loop (dynamics, running and terminal cost, all T steps)
-through ``torch.compile`` as one graph; see :func:`smppi_gym.control.compile.compiled_rollout`.
+``rollout=`` replaces the horizon loop by a fused ``rollout(state (n,), actions (K, T, m)) ->
+state cost (K,)`` that computes the same sum (e.g.
+:meth:`smppi_gym.models.vehicle_mlp.LearnedVehicleModel.rollout`); ``dynamics`` and the costs
+are then used only for the first command's shape check. ``compile_rollout=True`` runs
+the loop (dynamics, running and terminal cost, all T steps) through ``torch.compile`` as one
+graph; see :func:`smppi_gym.control.compile.compiled_rollout`.
 """
 
 from __future__ import annotations
@@ -102,7 +106,10 @@ class _Sampler:
         device: torch.device | str,
         dtype: torch.dtype,
         compile_rollout: bool = False,
+        rollout: Rollout | None = None,
     ) -> None:
+        if rollout is not None and compile_rollout:
+            raise ValueError("pass either rollout= or compile_rollout=True, not both")
         sigma_arr = np.asarray(cfg.noise_sigma, dtype=np.float64)
         m = (
             action_dim
@@ -137,13 +144,15 @@ class _Sampler:
         self.last_action: torch.Tensor | None = None
         self._callables_checked = False
         # State cost (K,) of action sequences (K, T, m) from a state (n,).
-        self._rollout: Rollout = (
-            compiled_rollout(
+        self._rollout: Rollout
+        if rollout is not None:
+            self._rollout = rollout
+        elif compile_rollout:
+            self._rollout = compiled_rollout(
                 dynamics, running_cost, terminal_cost, self.K, self.T, m, self.device, dtype
             )
-            if compile_rollout
-            else self._rollout_eager
-        )
+        else:
+            self._rollout = self._rollout_eager
 
     def _validate_state(self, state: torch.Tensor | np.ndarray) -> torch.Tensor:
         x = torch.as_tensor(state, device=self.device, dtype=self.dtype)
@@ -291,6 +300,7 @@ class MPPI(_Sampler):
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
         compile_rollout: bool = False,
+        rollout: Rollout | None = None,
     ) -> None:
         super().__init__(
             config,
@@ -301,6 +311,7 @@ class MPPI(_Sampler):
             device,
             dtype,
             compile_rollout,
+            rollout,
         )
         cfg = config
         self.config = cfg
@@ -389,6 +400,7 @@ class SMPPI(_Sampler):
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
         compile_rollout: bool = False,
+        rollout: Rollout | None = None,
     ) -> None:
         super().__init__(
             config,
@@ -399,6 +411,7 @@ class SMPPI(_Sampler):
             device,
             dtype,
             compile_rollout,
+            rollout,
         )
         cfg = config
         self.config = cfg

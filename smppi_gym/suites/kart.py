@@ -30,6 +30,8 @@ class KartModelOptions:
 
     weights: str | None = None
     compile: bool = False
+
+
 MODEL_OBSERVATION = {"learned": "paper", "oracle": "full"}
 """The KartTrack observation each kart model plans from."""
 
@@ -126,9 +128,7 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     return MPCParts(KartFullStateTask(), oracle.step, cost)
 
 
-def _learned_parts(
-    request: MPCRequest, params: Any, cost: Any, weights: str | None
-) -> MPCParts:
+def _learned_parts(request: MPCRequest, params: Any, cost: Any, weights: str | None) -> MPCParts:
     """A learned history MLP (trained on this plant, at this control step) and its task,
     planning through the model's fused rollout."""
     from pathlib import Path
