@@ -332,14 +332,6 @@ def test_friction_zones_cover_arcs_and_run_in(either: Track) -> None:
         outside = np.array([zone.arc_start - 15.1, zone.arc_end + 15.1])
         np.testing.assert_array_equal(either.mu_at(outside, validation), 0.8)
     assert either.mu_at(np.zeros((2, 5)), validation).shape == (2, 5)
-    s_grid, mu_grid = either.mu_table(validation, 0.25)
-    assert s_grid.shape == (4064,) and s_grid[1] == 0.25
-    s = np.random.default_rng(4).uniform(0.0, L, 5000)
-    table = mu_grid[np.floor(np.mod(s, L) / 0.25).astype(int)]
-    # Only within half a cell of a zone edge may the table differ from the exact rule.
-    edges = np.array([[z.zone_start, z.zone_end] for z in either.corner_zones]).ravel()
-    near_edge = np.abs(unwrap_s(s[:, None], edges, L)).min(axis=1) <= 0.125
-    np.testing.assert_array_equal(table[~near_edge], either.mu_at(s, validation)[~near_edge])
 
 
 # --- difficulty ---------------------------------------------------------------------------------

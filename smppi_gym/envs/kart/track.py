@@ -651,22 +651,6 @@ class Track:
         s, _, _ = self.project(x, y, s_hint)
         return self.mu_at(s, friction)
 
-    def mu_table(
-        self, friction: FrictionProfile, resolution: float = 0.25
-    ) -> tuple[FloatArray, FloatArray]:
-        """Friction sampled along s for table lookup (e.g. by a torch twin).
-
-        Returns:
-            ``(s_grid, mu_grid)``, shape (n,) with n = ceil(L / resolution): cell starts
-            ``s_grid[i] = i * resolution`` and the friction at each cell's middle. Look up with
-            ``mu_grid[floor((s mod L) / resolution)]``; zone edges are then off by at most
-            ``resolution / 2``.
-        """
-        n = math.ceil(self.length / resolution - 1e-9)
-        s_grid = resolution * np.arange(n, dtype=np.float64)
-        mid = np.minimum(s_grid + 0.5 * resolution, self.length)
-        return s_grid, self.mu_at(mid, friction)
-
     def cost_map(self, resolution: float = 0.25, margin: float = 10.0) -> CostMap:
         """The map M as a signed-distance grid (built once per resolution and margin, cached).
 
@@ -1038,12 +1022,6 @@ class Skidpad:
     ) -> FloatArray:
         """As :meth:`mu_at`, of the broadcast shape of ``x, y``."""
         return self.mu_at(np.broadcast_arrays(np.asarray(x), np.asarray(y))[0], friction)
-
-    def mu_table(
-        self, friction: FrictionProfile, resolution: float = 0.25
-    ) -> tuple[FloatArray, FloatArray]:
-        """One cell: ``([0.], [mu])``; ``floor(s / resolution) mod 1`` always picks it."""
-        return np.zeros(1), self.mu_at(np.zeros(1), friction)
 
     def cost_map(self, resolution: float = 0.25, margin: float = 10.0) -> CostMap:
         """M = 0 everywhere (an open-area :class:`CostMap`)."""

@@ -96,7 +96,6 @@ IX, IY, IPSI, IVX, IVY, IR, IDELTA, IPI, IGEAR, ITIMER = range(10)
 N_STATE = 10
 N_CONTINUOUS = 8
 """The first 8 state entries are integrated by RK4; gear and shift timer are discrete."""
-ACTION_NAMES: tuple[str, ...] = ("steering_wheel_angle", "desired_speed")
 N_ACTION = 2
 
 
