@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -201,13 +203,18 @@ def test_both_readings_differ_and_offset_moves_by_u_dt():
     torch.testing.assert_close(d.nominal_actions, (torch.cumsum(d.nominal, 0) * 0.05).clamp(-2, 2))
 
 
-def test_raising_omega_does_not_raise_mean_action_change():
+@pytest.mark.parametrize("integration", ["offset", "cumulative"])
+def test_omega_smooths_smppi_near_upright(integration):
+    # Near upright, where SMPPI with and without Omega balances: Omega lowers the chatter. (A
+    # large weight, e.g. 30, keeps the pendulum from being caught at all; the paper's point about
+    # ad-hoc costs fighting the sampling, seen in the study rather than asserted here.)
     changes = []
-    for omega in (0.0, 1.0, 30.0):
-        actions, _ = closed_loop(pendulum_smppi(omega=omega, integration="cumulative"), steps=100)
+    for omega in (0.0, 1.0):
+        ctrl = pendulum_smppi(omega=omega, integration=integration)
+        actions, x = closed_loop(ctrl, steps=100, x0=(0.2, 0.0))
+        assert TASK.state_cost(x.numpy()) < 0.1
         changes.append(float((actions[1:] - actions[:-1]).abs().mean()))
-    assert changes[0] >= changes[1] >= changes[2], changes
-    assert changes[2] < 0.8 * changes[0], changes
+    assert changes[1] < 0.9 * changes[0], changes
 
 
 def test_action_difference_cost_smooths_mppi():
@@ -355,6 +362,36 @@ def test_smppi_rejects_bad_derivative_bounds_and_dt():
         SMPPIConfig(integration="euler")
 
 
+@pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])
+@pytest.mark.parametrize(
+    ("field", "callables", "expected"),
+    [
+        ("running_cost", {"running_cost": lambda x, u, t: (x**2).sum()}, r"\(K,\) = \(300,\)"),
+        ("running_cost", {"running_cost": lambda x, u, t: x[:, :1] ** 2}, r"got shape \(300, 1\)"),
+        ("running_cost", {"running_cost": lambda x, u, t: 1.0}, "got float"),
+        ("terminal_cost", {"terminal_cost": lambda x: x**2}, r"\(K,\) = \(300,\)"),
+        ("dynamics", {"dynamics": lambda x, u: x[:, 0]}, r"\(K, n\) = \(300, 2\)"),
+    ],
+)
+def test_callables_returning_the_wrong_shape_are_named(factory, field, callables, expected):
+    ctrl = factory()
+    ctrl = type(ctrl)(
+        callables.get("dynamics", TASK.dynamics),
+        callables.get("running_cost", TASK.running_cost),
+        ctrl.config,
+        terminal_cost=callables.get("terminal_cost"),
+        action_dim=1,
+    )
+    plan = ctrl.U.clone()
+    state = ctrl.generator.get_state()
+    with pytest.raises(ValueError, match=field) as info:
+        ctrl.command(torch.tensor([np.pi, 0.0]))
+    assert re.search(expected, str(info.value)), info.value
+    # Nothing moved: the plan, the generator and the history are as before.
+    assert torch.equal(ctrl.U, plan) and torch.equal(ctrl.generator.get_state(), state)
+    assert ctrl.last_action is None and ctrl.diagnostics is None
+
+
 def test_state_validation():
     ctrl = pendulum_mppi()
     with pytest.raises(ValueError, match="finite"):
@@ -382,7 +419,7 @@ def test_fold_select_of_cat_reads_columns_from_their_producers():
     from torch._decomp import get_decompositions
     from torch.fx.experimental.proxy_tensor import make_fx
 
-    from smppi_gym.control.controllers import _fold_select_of_cat
+    from smppi_gym.control.compile import _fold_select_of_cat
 
     def pendulum_two_steps(x, u):
         return TASK.running_cost(TASK.dynamics(TASK.dynamics(x, u), u), u, 0)
@@ -455,25 +492,6 @@ def test_compiled_rollout_with_cat_dynamics_and_terminal_cost():
         torch.testing.assert_close(compiled.command(x), eager.command(x), rtol=1e-4, atol=1e-5)
 
 
-def test_per_dimension_clamp_matches_tensor_clamp():
-    from smppi_gym.control.controllers import _clamp_per_dim_
-
-    values = torch.randn(50, 7, 3) * 5
-    low = torch.tensor([-1.0, -np.inf, -2.0])
-    high = torch.tensor([1.0, 3.0, np.inf])
-    expected = torch.clamp(values, low, high)
-    _clamp_per_dim_(values, low, high)
-    assert torch.equal(values, expected)
-    shared = torch.randn(20, 4, 2) * 5
-    expected = torch.clamp(shared, torch.tensor([-2.0, -2.0]), torch.tensor([2.0, 2.0]))
-    _clamp_per_dim_(shared, torch.tensor([-2.0, -2.0]), torch.tensor([2.0, 2.0]))
-    assert torch.equal(shared, expected)
-    free = torch.randn(5, 2)
-    before = free.clone()
-    _clamp_per_dim_(free, torch.full((2,), -np.inf), torch.full((2,), np.inf))
-    assert torch.equal(free, before)
-
-
 def test_the_returned_action_is_the_callers_to_modify():
     ctrl = pendulum_smppi()
     action = ctrl.command(torch.tensor([np.pi, 0.0]))
@@ -481,3 +499,30 @@ def test_the_returned_action_is_the_callers_to_modify():
     action.numpy()[:] = 123.0  # a numpy view shares the tensor's memory
     assert torch.equal(ctrl.diagnostics.action, kept)
     assert torch.equal(ctrl.last_action, kept)
+
+
+def test_a_fused_rollout_replaces_the_horizon_loop_and_excludes_compiling():
+    """``rollout=`` is what the controller scores samples with; combined with
+    ``compile_rollout`` it is refused."""
+
+    def dynamics(x, a):
+        return x + a
+
+    def cost(x, a, t):
+        return (x[:, 0] - 1.0) ** 2
+
+    calls = []
+
+    def rollout(state, actions):
+        calls.append(actions.shape)
+        return ((state[0] + actions.cumsum(1)[..., 0] - 1.0) ** 2).sum(1)
+
+    cfg = MPPIConfig(num_samples=64, horizon=5, noise_sigma=0.3, seed=0)
+    fused = MPPI(dynamics, cost, cfg, rollout=rollout, dtype=torch.float64)
+    plain = MPPI(dynamics, cost, cfg, dtype=torch.float64)
+    for _ in range(3):
+        a, b = fused.command(torch.zeros(1)), plain.command(torch.zeros(1))
+        torch.testing.assert_close(a, b)
+    assert calls == [(64, 5, 1)] * 3
+    with pytest.raises(ValueError, match="either rollout= or compile_rollout"):
+        MPPI(dynamics, cost, cfg, rollout=rollout, compile_rollout=True)

@@ -14,7 +14,7 @@ from smppi_gym.agents.base import Agent
 from smppi_gym.agents.mpc import MPCAgent
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, config_from_dict
 from smppi_gym.control.controllers import MPPI, SMPPI
-from smppi_gym.suites.base import AgentRequest
+from smppi_gym.suites.base import AgentRequest, MPCParts
 
 CONTROLLERS = ("mppi", "smppi")
 
@@ -50,14 +50,7 @@ def make_mpc_agent(
     )
     parts = suite.mpc_parts(request)
     controller = _make_controller(
-        controller_kind,
-        parts.dynamics,
-        parts.cost,
-        values,
-        action_dim=parts.task.action_dim,
-        name=name,
-        device=device,
-        dtype=dtype,
+        controller_kind, parts, values, name=name, device=device, dtype=dtype
     )
     if action_space is not None:
         check_bounds_in_space(controller.config, action_space, f"{name}.config")
@@ -72,25 +65,19 @@ def _controller_kind(table: dict[str, Any], name: str) -> str:
 
 
 def _make_controller(
-    kind: str,
-    dynamics: Any,
-    running_cost: Any,
-    values: dict[str, Any],
-    *,
-    action_dim: int,
-    name: str,
-    device: torch.device | str,
-    dtype: torch.dtype,
+    kind: str, parts: MPCParts, values: dict[str, Any], **kwargs: Any
 ) -> MPPI | SMPPI:
-    source = f"{name}.config"
+    """The controller of ``kind`` on the suite's ``parts``; ``kwargs``: name, device, dtype.
+    Config errors name ``<name>.config`` (the per-action shapes are checked against the task's
+    action dimension only here, by the controller)."""
+    source = f"{kwargs.pop('name')}.config"
+    common = {"action_dim": parts.task.action_dim, "rollout": parts.rollout, **kwargs}
     cls: type[MPPIConfig] | type[SMPPIConfig] = MPPIConfig if kind == "mppi" else SMPPIConfig
     cfg = config_from_dict(cls, values, source=source)
-    try:  # the per-action shapes are checked against action_dim only here
+    try:
         if isinstance(cfg, MPPIConfig):
-            return MPPI(
-                dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype
-            )
-        return SMPPI(dynamics, running_cost, cfg, action_dim=action_dim, device=device, dtype=dtype)
+            return MPPI(parts.dynamics, parts.cost, cfg, **common)
+        return SMPPI(parts.dynamics, parts.cost, cfg, **common)
     except ValueError as err:
         raise ValueError(f"{source}: {err}") from err
 

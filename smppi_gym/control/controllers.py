@@ -9,34 +9,40 @@ Callables (all batched over the K samples, any device and dtype the controller u
   The current state cannot be changed by any action, so leaving it out changes no weight.
 - ``terminal_cost(states (K, n)) -> (K,)``: optional, on ``x_T``.
 
+The first command runs each callable once and raises a ``ValueError`` naming the one that
+returns another shape. The actions a callable sees may be non-contiguous views.
+
 One call of ``command(state)`` runs under ``torch.inference_mode``; it samples, rolls out,
 reweights, updates the plan, returns the first
 action and shifts the plan (warm start). It never returns a non-finite action: samples whose
 cost is NaN or infinite get zero weight, and if all of them are, the previous plan is kept and
 ``diagnostics.all_nonfinite`` is set.
 
-``compile_rollout=True`` runs the horizon loop (dynamics, running and terminal cost, all T steps)
-through ``torch.compile`` as one graph; see :func:`compiled_rollout`.
+``rollout=`` replaces the horizon loop by a fused ``rollout(state (n,), actions (K, T, m)) ->
+state cost (K,)`` that computes the same sum (e.g.
+:meth:`smppi_gym.models.vehicle_mlp.LearnedVehicleModel.rollout`); ``dynamics`` and the costs
+are then used only for the first command's shape check. ``compile_rollout=True`` runs
+the loop (dynamics, running and terminal cost, all T steps) through ``torch.compile`` as one
+graph; see :func:`smppi_gym.control.compile.compiled_rollout`.
 """
 
 from __future__ import annotations
 
-import math
-import operator
-import types
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 
+from smppi_gym.control.bounds import Box, make_integration
+from smppi_gym.control.compile import (
+    Dynamics,
+    Rollout,
+    RunningCost,
+    TerminalCost,
+    compiled_rollout,
+)
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, _as_matrix, _as_vector
-from smppi_gym.control.sgf import SavitzkyGolay
-
-Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-RunningCost = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
-TerminalCost = Callable[[torch.Tensor], torch.Tensor]
+from smppi_gym.control.update_laws import make_update_law
 
 
 @dataclass(frozen=True)
@@ -65,191 +71,26 @@ class Diagnostics:
     all_nonfinite: bool
 
 
-Rollout = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+def _check_shape(
+    name: str, value: object, expected: tuple[int, ...], symbols: str = "(K,)"
+) -> None:
+    shape = getattr(value, "shape", None)
+    if shape is None or tuple(shape) != expected:
+        got = f"shape {tuple(shape)}" if shape is not None else type(value).__name__
+        raise ValueError(f"{name} must return shape {symbols} = {expected}, got {got}")
 
 
-def _cat_read(node: torch.fx.Node) -> tuple[Any, Any, Any, Any] | None:
-    """``(source, dim, start, stop)`` if ``node`` reads a range along ``dim`` of ``source``:
-    ``select(source, dim, i)`` and ``unbind(source, dim)[i]`` (``stop`` is ``None``), or
-    ``slice(source, dim, start, stop)`` with step 1; else ``None``."""
-    aten = torch.ops.aten
-    args: Any = node.args
-    if node.target is aten.select.int:
-        return args[0], args[1], args[2], None
-    if node.target is aten.slice.Tensor:
-        # slice.Tensor(self, dim=0, start=None, end=None, step=1)
-        sargs: Any = (*args[1:], *(0, None, None, 1)[len(args) - 1 :])
-        dim, start, stop, step = sargs
-        return (args[0], dim, start or 0, stop) if step == 1 and stop is not None else None
-    if node.target is operator.getitem:
-        unbind = args[0]
-        if isinstance(unbind, torch.fx.Node) and unbind.target is aten.unbind.int:
-            uargs: Any = unbind.args
-            udim = uargs[1] if len(uargs) > 1 else unbind.kwargs.get("dim", 0)
-            return uargs[0], udim, args[1], None
-    return None
+@dataclass(frozen=True)
+class _Update:
+    """What one command computed (fresh copies, not the controller's own tensors); see
+    :class:`Diagnostics` for the fields."""
 
-
-def _fold_select_of_cat(graph: torch.fx.Graph) -> None:
-    """Rewrite a select, unbind item or slice of ``cat(xs, d)`` along ``d`` that lies within
-    one ``x`` as the same read of that ``x``.
-
-    A dynamics that returns ``torch.stack((theta, theta_dot), -1)`` feeds the next step through
-    ``state[..., 0]``: inductor's CPU backend always materialises the ``cat`` (interleaved,
-    stride 2), which splits the rollout into one loop per step and stops vectorisation. Reading
-    the column straight from its producer leaves one pointwise chain over K. The rewrite is exact
-    (the read only moves to the part that holds the data); anything else is left alone.
-    """
-    aten = torch.ops.aten
-    changed = False
-    for node in list(graph.nodes):
-        found = _cat_read(node) if node.op == "call_function" else None
-        if found is None:
-            continue
-        src, dim, start, stop = found
-        if not (isinstance(src, torch.fx.Node) and src.target is aten.cat.default):
-            continue
-        cat_args: Any = src.args
-        inputs = list(cat_args[0])
-        cat_dim = cat_args[1] if len(cat_args) > 1 else src.kwargs.get("dim", 0)
-        out = src.meta.get("val")
-        vals: list[Any] = [
-            x.meta.get("val") if isinstance(x, torch.fx.Node) else None for x in inputs
-        ]
-        if (
-            out is None
-            or not all(type(v) is int for v in (dim, start, cat_dim))
-            or not (stop is None or type(stop) is int)
-            or any(v is None or v.dim() != out.dim() for v in vals)
-        ):
-            continue
-        nd = out.dim()
-        dim, cat_dim, total = dim % nd, cat_dim % nd, int(out.shape[dim % nd])
-        if dim != cat_dim:
-            continue
-        if stop is None:  # a single index
-            start = start % total
-        else:  # slice bounds, clipped as aten.slice does
-            start, stop = (min(max(b + total if b < 0 else b, 0), total) for b in (start, stop))
-            if stop <= start:
-                continue
-        part, offset = 0, 0
-        while start >= offset + int(vals[part].shape[dim]):
-            offset += int(vals[part].shape[dim])
-            part += 1
-        size = int(vals[part].shape[dim])
-        if stop is not None and stop > offset + size:
-            continue  # the slice spans several parts
-        inp, val = inputs[part], vals[part]
-        inp_args: Any = inp.args
-        if stop is None and inp.target is aten.unsqueeze.default and inp_args[1] % nd == dim:
-            node.replace_all_uses_with(inp_args[0])
-        elif stop is not None and stop - start == size:
-            node.replace_all_uses_with(inp)
-        else:
-            with graph.inserting_before(node):
-                if stop is None:
-                    new = graph.call_function(aten.select.int, (inp, dim, start - offset))
-                    new.meta["val"] = val.select(dim, start - offset)
-                else:
-                    new = graph.call_function(
-                        aten.slice.Tensor, (inp, dim, start - offset, stop - offset)
-                    )
-                    new.meta["val"] = val.narrow(dim, start - offset, stop - start)
-            node.replace_all_uses_with(new)
-        graph.erase_node(node)
-        changed = True
-    if changed:
-        graph.eliminate_dead_code()
-
-
-def compiled_rollout(
-    dynamics: Dynamics,
-    running_cost: RunningCost,
-    terminal_cost: TerminalCost | None,
-    num_samples: int,
-    horizon: int,
-    action_dim: int,
-    device: torch.device,
-    dtype: torch.dtype,
-) -> Rollout:
-    """``(state (n,), actions (K, T, m)) -> state cost (K,)`` as one ``torch.compile`` graph.
-
-    The T steps are unrolled into one graph with the callables inlined, so inductor fuses the
-    whole rollout into one vectorised loop over K (on CPU, one C++ kernel) instead of dispatching
-    a dozen tiny ops per step. The actions are copied into a reused ``(T, m, K)`` buffer (no
-    large allocation, hence no page faults, per call) so that each step's ``(K, m)`` view has
-    contiguous columns, which inductor needs to vectorise.
-
-    Each call of this function makes a new code object, hence its own compile cache (many
-    controllers never hit dynamo's recompile limit). The first rollout compiles (seconds on CPU,
-    about 20 s for the very first compile in a fresh environment; inductor's on-disk cache makes
-    repeats faster); later ones with the same shapes reuse it. The callables are captured now:
-    reassigning ``controller.dynamics`` afterwards does not reach this path.
-    """
-    from torch._inductor.custom_graph_pass import CustomGraphPass, get_hash_for_files
-
-    class FoldSelectOfCat(CustomGraphPass):
-        def __call__(self, graph: torch.fx.Graph) -> None:
-            _fold_select_of_cat(graph)
-
-        def uuid(self) -> Any:
-            # Inductor's on-disk cache keys on this: hash this file, so an edit invalidates it.
-            try:
-                return get_hash_for_files((__file__,), "smppi_gym.fold_select_of_cat")
-            except OSError:
-                return None  # no source to hash: inductor then skips its cache
-
-    def rollout(x0: torch.Tensor, actions_tmk: torch.Tensor) -> torch.Tensor:
-        x = x0.expand(actions_tmk.shape[-1], -1)
-        cost: Any = None
-        for t in range(horizon):
-            a_t = actions_tmk[t].t()
-            x = dynamics(x, a_t)
-            c = running_cost(x, a_t, t)
-            cost = c if cost is None else cost + c
-        if terminal_cost is not None:
-            cost = cost + terminal_cost(x)
-        return cost
-
-    fresh = types.FunctionType(
-        rollout.__code__.replace(), rollout.__globals__, "rollout", None, rollout.__closure__
-    )
-    compiled = torch.compile(
-        fresh, dynamic=False, options={"post_grad_custom_pre_pass": FoldSelectOfCat()}
-    )
-
-    # A normal (not inference) tensor, so that it can be refilled in and out of inference mode.
-    with torch.inference_mode(False):
-        buffer = torch.empty(horizon, action_dim, num_samples, device=device, dtype=dtype)
-
-    def run(state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        buffer.copy_(actions.permute(1, 2, 0))
-        # clone: the state is then always a tensor of the current mode (one graph per mode).
-        return compiled(state.clone(), buffer)
-
-    return run
-
-
-def _clamp_per_dim_(values: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> None:
-    """Clamp ``values`` ``(..., m)`` in place to per-dimension bounds ``(m,)``.
-
-    Scalar bounds are an order of magnitude faster than broadcast tensor bounds on CPU (49 us
-    against 564 us for 400 000 values), so each dimension, or all at once when they share
-    bounds, is clamped with Python floats. Infinite bounds are skipped.
-    """
-    lows, highs = low.tolist(), high.tolist()
-    if len(set(lows)) == 1 and len(set(highs)) == 1:
-        groups = [(values, lows[0], highs[0])]
-    else:
-        groups = [
-            (values[..., i], lo, hi) for i, (lo, hi) in enumerate(zip(lows, highs, strict=True))
-        ]
-    for view, lo, hi in groups:
-        lo_or_none = None if lo == -math.inf else lo
-        hi_or_none = None if hi == math.inf else hi
-        if lo_or_none is not None or hi_or_none is not None:
-            view.clamp_(lo_or_none, hi_or_none)
+    nominal: torch.Tensor
+    nominal_actions: torch.Tensor | None
+    weighted_noise: torch.Tensor
+    sample_costs: torch.Tensor
+    weights: torch.Tensor
+    all_nonfinite: bool
 
 
 class _Sampler:
@@ -265,21 +106,23 @@ class _Sampler:
         device: torch.device | str,
         dtype: torch.dtype,
         compile_rollout: bool = False,
+        rollout: Rollout | None = None,
     ) -> None:
+        if rollout is not None and compile_rollout:
+            raise ValueError("pass either rollout= or compile_rollout=True, not both")
         sigma_arr = np.asarray(cfg.noise_sigma, dtype=np.float64)
         m = (
             action_dim
             if action_dim is not None
             else (1 if sigma_arr.ndim == 0 else sigma_arr.shape[0])
         )
-        self.cfg = cfg
+        self.temperature = float(cfg.temperature)
         self.m = m
         self.K, self.T = cfg.num_samples, cfg.horizon
         self.device, self.dtype = torch.device(device), dtype
         self.dynamics, self.running_cost, self.terminal_cost = dynamics, running_cost, terminal_cost
         sigma = _as_matrix("noise_sigma", cfg.noise_sigma, m)
         self._tensor = lambda a: torch.as_tensor(np.asarray(a), device=self.device, dtype=dtype)
-        self.sigma = self._tensor(sigma)
         self.sigma_inv = self._tensor(np.linalg.inv(sigma))
         self.noise_chol_t = self._tensor(np.linalg.cholesky(sigma).T)
         # A diagonal Sigma scales each action's noise by its std: one multiply, no matmul.
@@ -288,9 +131,9 @@ class _Sampler:
         # Per-call (K, T, m) buffers, reused so that no large temporary is allocated (and
         # page-faulted) on every command; nothing that outlives a call refers to them.
         self._noise = torch.empty((self.K, self.T, self.m), device=self.device, dtype=dtype)
-        self._eps = torch.empty_like(self._noise)
         self.action_low = self._tensor(_as_vector("action_low", cfg.action_low, m))
         self.action_high = self._tensor(_as_vector("action_high", cfg.action_high, m))
+        self.action_box = Box(self.action_low, self.action_high)
         gamma = cfg.temperature if cfg.control_cost_weight is None else cfg.control_cost_weight
         self.gamma = float(gamma)
         # The zero-mean samples are the last ones, so the shapes stay static.
@@ -299,13 +142,17 @@ class _Sampler:
         self.generator.manual_seed(cfg.seed)
         self.diagnostics: Diagnostics | None = None
         self.last_action: torch.Tensor | None = None
-        self._rollout_fn: Rollout = (
-            compiled_rollout(
+        self._callables_checked = False
+        # State cost (K,) of action sequences (K, T, m) from a state (n,).
+        self._rollout: Rollout
+        if rollout is not None:
+            self._rollout = rollout
+        elif compile_rollout:
+            self._rollout = compiled_rollout(
                 dynamics, running_cost, terminal_cost, self.K, self.T, m, self.device, dtype
             )
-            if compile_rollout
-            else self._rollout_eager
-        )
+        else:
+            self._rollout = self._rollout_eager
 
     def _validate_state(self, state: torch.Tensor | np.ndarray) -> torch.Tensor:
         x = torch.as_tensor(state, device=self.device, dtype=self.dtype)
@@ -314,6 +161,24 @@ class _Sampler:
         if not torch.isfinite(x).all():
             raise ValueError(f"state must be finite, got {x.tolist()}")
         return x
+
+    def _check_callables(self, x0: torch.Tensor, action: torch.Tensor) -> None:
+        """On the first command, run each callable once on ``x0`` ``(n,)`` and ``action``
+        ``(m,)``, repeated K times, and name the one whose result has the wrong shape.
+
+        A scalar cost would broadcast silently (every sample scores alike, so the controller
+        never steers) and a ``(K, 1)`` one would fail deep inside an einsum. Later commands skip
+        this: the shapes are static.
+        """
+        if self._callables_checked:
+            return
+        k, n = self.K, x0.shape[0]
+        x1 = self.dynamics(x0.expand(k, n), action.expand(k, self.m))
+        _check_shape("dynamics", x1, (k, n), "(K, n)")
+        _check_shape("running_cost", self.running_cost(x1, action.expand(k, self.m), 0), (k,))
+        if self.terminal_cost is not None:
+            _check_shape("terminal_cost", self.terminal_cost(x1), (k,))
+        self._callables_checked = True
 
     def _sample_noise(self) -> torch.Tensor:
         """``(K, T, m)`` Gaussian noise with covariance Sigma from the controller's generator.
@@ -325,24 +190,16 @@ class _Sampler:
             return z.mul_(self.noise_std)
         return z.copy_(z @ self.noise_chol_t)
 
-    def _perturb(
-        self, mean: torch.Tensor, centre: torch.Tensor, low: torch.Tensor, high: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Clamped samples around ``mean`` ``(T, m)`` (the last ``num_zero_mean`` around
-        ``centre`` ``(m,)``) and their noise relative to ``mean``, both ``(K, T, m)``, computed
-        in place in the reused buffers."""
+    def _sample(self, mean: torch.Tensor, centre: torch.Tensor, box: Box) -> torch.Tensor:
+        """Samples ``(K, T, m)`` around ``mean`` ``(T, m)`` (the last ``num_zero_mean`` around
+        ``centre`` ``(m,)``), clamped to ``box``, in the reused buffer (valid until the next
+        call)."""
         samples = self._sample_noise()
         split = self.K - self.num_zero_mean
         samples[:split].add_(mean)
         if self.num_zero_mean:
             samples[split:].add_(centre)
-        _clamp_per_dim_(samples, low, high)
-        eps = torch.sub(samples, mean, out=self._eps)
-        return samples, eps
-
-    def _rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """State cost ``(K,)`` of the action sequences ``(K, T, m)`` from ``state`` ``(n,)``."""
-        return self._rollout_fn(state, actions)
+        return box.clamp_(samples)
 
     def _rollout_eager(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = state.expand(actions.shape[0], -1)
@@ -383,7 +240,7 @@ class _Sampler:
             return torch.zeros_like(costs), True
         costs = torch.where(finite, costs, torch.full_like(costs, torch.inf))
         beta = costs.min()
-        weights = torch.softmax(-(costs - beta) / self.cfg.temperature, dim=0)
+        weights = torch.softmax(-(costs - beta) / self.temperature, dim=0)
         return weights, False
 
     def _weight_matrix(self, value: object, name: str) -> torch.Tensor | None:
@@ -394,31 +251,21 @@ class _Sampler:
             raise ValueError(f"{name} must be positive semi-definite, got {matrix.tolist()}")
         return self._tensor(matrix)
 
-    def _finish(
-        self,
-        nominal: torch.Tensor,
-        nominal_actions: torch.Tensor | None,
-        weighted: torch.Tensor,
-        costs: torch.Tensor,
-        weights: torch.Tensor,
-        action: torch.Tensor,
-        all_nonfinite: bool,
-        applied: bool,
-    ) -> torch.Tensor:
-        """Record the diagnostics (``nominal`` and ``nominal_actions`` are fresh copies made by
-        the caller) and return ``action``; the controller keeps its own copy, so the caller may
-        modify what it gets."""
+    def _finish(self, update: _Update, action: torch.Tensor, applied: bool) -> torch.Tensor:
+        """Record the diagnostics of ``update`` and return ``action`` ``(m,)``; the controller
+        keeps its own copy, so the caller may modify what it gets. ``applied``: the action is
+        taken (the plan was shifted), so it becomes the last applied action."""
         kept = action.clone()
-        ess = 0.0 if all_nonfinite else float(1.0 / (weights**2).sum())
+        ess = 0.0 if update.all_nonfinite else float(1.0 / (update.weights**2).sum())
         self.diagnostics = Diagnostics(
-            nominal=nominal,
-            nominal_actions=nominal_actions,
-            weighted_noise=weighted,
-            sample_costs=costs,
-            weights=weights,
+            nominal=update.nominal,
+            nominal_actions=update.nominal_actions,
+            weighted_noise=update.weighted_noise,
+            sample_costs=update.sample_costs,
+            weights=update.weights,
             effective_sample_size=ess,
             action=kept,
-            all_nonfinite=all_nonfinite,
+            all_nonfinite=update.all_nonfinite,
         )
         if applied:
             self.last_action = kept
@@ -453,6 +300,7 @@ class MPPI(_Sampler):
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
         compile_rollout: bool = False,
+        rollout: Rollout | None = None,
     ) -> None:
         super().__init__(
             config,
@@ -463,6 +311,7 @@ class MPPI(_Sampler):
             device,
             dtype,
             compile_rollout,
+            rollout,
         )
         cfg = config
         self.config = cfg
@@ -474,17 +323,8 @@ class MPPI(_Sampler):
             self.action_high,
         )
         self.action_diff_weight = self._weight_matrix(cfg.action_diff_weight, "action_diff_weight")
-        self.sgf: SavitzkyGolay | None = None
-        if cfg.update_law != "plain":
-            history = cfg.sgf_window if cfg.update_law == "sgf_control" else 0
-            self.sgf = SavitzkyGolay(
-                self.T,
-                window=cfg.sgf_window,
-                order=cfg.sgf_order,
-                history=history,
-                device=self.device,
-                dtype=dtype,
-            )
+        self.update_law = make_update_law(cfg, self.T, self.device, dtype)
+        self._eps = torch.empty_like(self._noise)  # the clamped noise g(V) - U, per call
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -503,7 +343,9 @@ class MPPI(_Sampler):
         ``shift=False`` keeps the plan in place, for extra optimisation iterations at one state.
         """
         x0 = self._validate_state(state)
-        samples, eps = self._perturb(self.U, self.prior_mean, self.action_low, self.action_high)
+        self._check_callables(x0, self.U[0])
+        samples = self._sample(self.U, self.prior_mean, self.action_box)
+        eps = torch.sub(samples, self.U, out=self._eps)
         costs = (
             self._rollout(x0, samples)
             + self._control_cost(self.U - self.prior_mean, eps)
@@ -514,32 +356,37 @@ class MPPI(_Sampler):
         weights, all_nonfinite = self._weights(costs)
         weighted = torch.einsum("k,ktm->tm", weights, eps)
         if not all_nonfinite:
-            law = self.config.update_law
-            if law == "plain":
-                new_u = self.U + weighted
-            elif law == "sgf_noise":
-                assert self.sgf is not None
-                new_u = self.U + self.sgf(weighted)
-            else:
-                assert self.sgf is not None
-                new_u = self.sgf(self.U + weighted, past=self.applied_history)
+            new_u = self.update_law(self.U, weighted, self.applied_history)
             self.U = torch.clamp(new_u, self.action_low, self.action_high)
         action = self.U[0].clone()
         nominal = self.U.clone()
         if shift:
             self.applied_history = torch.cat((self.applied_history[1:], action[None]), dim=0)
             self.U = torch.cat((self.U[1:], self.initial_action[None]), dim=0)
-        return self._finish(nominal, None, weighted, costs, weights, action, all_nonfinite, shift)
+        update = _Update(nominal, None, weighted, costs, weights, all_nonfinite)
+        return self._finish(update, action, shift)
 
 
 class SMPPI(_Sampler):
     """SMPPI: sampling on the action derivative U, integrated into actions A
     (see :class:`~smppi_gym.control.config.SMPPIConfig` for both readings of the integration).
 
-    Each command: V = clamp(U + eps) to the derivative bounds (the zero-mean share: clamp(eps)),
-    eps_bar = V - U, sampled actions a^k = g_a(A + V dt) (``offset``) or
-    g_a(a_{-1} + cumsum(V) dt) (``cumulative``), C = S(a^k) + Omega(a^k) + gamma sum u' Sigma^-1
-    eps_bar, U += sum w eps_bar, A updated accordingly, apply a_0, shift both.
+    Each command: V = clamp(U + eps) to the derivative bounds (the zero-mean share: clamp(eps));
+    sampled actions a^k = clip(A + V dt) (``offset``) or, step by step from the last applied
+    action a_{-1}, a_t^k = clip(a_{t-1}^k + v_t^k dt) (``cumulative``); the realised derivatives
+    v^ (``(a^k - A) / dt``, or ``(a_t^k - a_{t-1}^k) / dt``) give eps_bar = v^ - U;
+    C = S(a^k) + Omega(a^k) + gamma sum_t u_t' Sigma^-1 eps_bar_t; U' = clamp(U + sum_k w_k
+    eps_bar_k), integrated into A the same way (clipped), and U re-derived from the clipped A
+    (``(A' - A) / dt``, or ``(A_t - A_{t-1}) / dt`` with A_{-1} = a_{-1}); apply a_0; shift both
+    (U gets a zero last step, A repeats its last action, so U stays A's derivative).
+
+    Bounded integration: no sample and no plan ever holds an action outside the action bounds,
+    and U is always the true derivative of A, so the plan cannot wind up past a bound (a plan on
+    the bound has U = 0 there and leaves it as soon as the samples that step off weigh more).
+    Since the weights sum to 1, U + sum w eps_bar is the weighted mean of the samples' realised
+    derivatives: the update itself stays inside the bounds. With every action bound infinite
+    the arithmetic is the plain one (cumulative sum; eps_bar = V - U), bit for bit. The readings
+    live in :mod:`smppi_gym.control.bounds`.
     """
 
     def __init__(
@@ -553,6 +400,7 @@ class SMPPI(_Sampler):
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
         compile_rollout: bool = False,
+        rollout: Rollout | None = None,
     ) -> None:
         super().__init__(
             config,
@@ -563,6 +411,7 @@ class SMPPI(_Sampler):
             device,
             dtype,
             compile_rollout,
+            rollout,
         )
         cfg = config
         self.config = cfg
@@ -570,6 +419,10 @@ class SMPPI(_Sampler):
         self.derivative_low = self._tensor(_as_vector("derivative_low", cfg.derivative_low, self.m))
         self.derivative_high = self._tensor(
             _as_vector("derivative_high", cfg.derivative_high, self.m)
+        )
+        self.derivative_box = Box(self.derivative_low, self.derivative_high)
+        self.integration = make_integration(
+            cfg.integration, self.dt, self.action_box, (self.K, self.T, self.m), self._noise
         )
         self.zero_derivative = torch.zeros(self.m, device=self.device, dtype=dtype)
         init = 0.0 if cfg.initial_action is None else cfg.initial_action
@@ -590,25 +443,15 @@ class SMPPI(_Sampler):
         self.last_action = None
         self.diagnostics = None
 
-    def _integrate(self, derivatives: torch.Tensor) -> torch.Tensor:
-        """Actions from derivative sequences ``(..., T, m)`` under the configured reading."""
-        if self.config.integration == "offset":
-            actions = torch.add(self.A, derivatives, alpha=self.dt)
-        else:
-            start = self.initial_action if self.last_action is None else self.last_action
-            actions = torch.cumsum(derivatives, dim=-2).mul_(self.dt).add_(start)
-        _clamp_per_dim_(actions, self.action_low, self.action_high)
-        return actions
-
     @torch.inference_mode()
     def command(self, state: torch.Tensor | np.ndarray, *, shift: bool = True) -> torch.Tensor:
         """Plan from ``state`` ``(n,)`` and return the first action ``(m,)``; shifts U and A
         unless ``shift=False`` (extra optimisation iterations at one state)."""
         x0 = self._validate_state(state)
-        derivs, eps = self._perturb(
-            self.U, self.zero_derivative, self.derivative_low, self.derivative_high
-        )
-        actions = self._integrate(derivs)
+        self._check_callables(x0, self.A[0])
+        start = self.initial_action if self.last_action is None else self.last_action
+        derivs = self._sample(self.U, self.zero_derivative, self.derivative_box)
+        actions, eps = self.integration.samples(derivs, self.U, self.A, start)
         costs = (
             self._rollout(x0, actions)
             + self._control_cost(self.U, eps)
@@ -617,20 +460,16 @@ class SMPPI(_Sampler):
         weights, all_nonfinite = self._weights(costs)
         weighted = torch.einsum("k,ktm->tm", weights, eps)
         if not all_nonfinite:
-            self.U = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
-            if self.config.integration == "offset":
-                self.A = torch.clamp(self.A + self.U * self.dt, self.action_low, self.action_high)
-            else:
-                self.A = self._integrate(self.U)
+            new_u = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
+            self.U, self.A = self.integration.plan(new_u, self.A, start)
         action = self.A[0].clone()
         nominal_u, nominal_a = self.U.clone(), self.A.clone()
         if shift:
             self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])), dim=0)
             # The new last plan step holds the last action: a zero derivative from there.
             self.A = torch.cat((self.A[1:], self.A[-1:]), dim=0)
-        return self._finish(
-            nominal_u, nominal_a, weighted, costs, weights, action, all_nonfinite, shift
-        )
+        update = _Update(nominal_u, nominal_a, weighted, costs, weights, all_nonfinite)
+        return self._finish(update, action, shift)
 
 
 Controller = MPPI | SMPPI
