@@ -62,6 +62,53 @@ def _pendulum_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _kart_study(args: argparse.Namespace) -> int:
+    from smppi_gym.studies import kart as study
+
+    size = study.QUICK if args.quick else study.StudySize()
+    if args.laps is not None:
+        size = dataclasses.replace(size, laps=args.laps)
+    if args.steps is not None:
+        size = dataclasses.replace(size, steps=args.steps)
+    seeds = args.seeds or ([0] if args.quick else None)
+    out = Path(args.out)
+    start = time.perf_counter()
+    common = {
+        "scenario": args.scenario,
+        "models": args.models,
+        "size": size,
+        "workers": args.workers,
+        "backend": args.backend,
+        "progress": not args.no_progress,
+    }
+    if args.tune:
+        methods = [m for m in (args.methods or study.MPC_METHODS) if study.is_mpc(m)]
+        tuned = study.tune(out, methods=methods, seeds=args.tuning_seeds, **common)
+        print(json.dumps(tuned["chosen"], indent=2))
+        print(
+            f"wrote {out / args.scenario}/tuning.csv and tuning.json in "
+            f"{time.perf_counter() - start:.0f} s"
+        )
+        return 0
+    overrides = study.load_tuned(Path(args.tuned)) if args.tuned else None
+    result = study.run_study(
+        out,
+        methods=args.methods or study.METHODS,
+        seeds=seeds,
+        overrides=overrides,
+        gif=not args.no_gif,
+        **common,
+    )
+    print(result.table)
+    print(
+        f"wrote {out / args.scenario}/episodes.csv, table.md and {len(result.figures)} figures "
+        f"in {time.perf_counter() - start:.0f} s"
+    )
+    for failure in result.failures:
+        print(f"FAILED episode {failure['episode_id']}: {failure['error']}", file=sys.stderr)
+    return 1 if result.failures else 0
+
+
 def _train_rl(args: argparse.Namespace) -> int:
     import torch
 
@@ -204,6 +251,40 @@ def _add_pendulum_study(sub: Any) -> None:
     p.set_defaults(func=_pendulum_study)
 
 
+def _add_kart_study(sub: Any) -> None:
+    k = sub.add_parser(
+        "kart-study",
+        help="the paper's kart study (section V): every method, SAC and the driver, 5 laps",
+        description=(
+            "Every smoothing method (learned model and oracle), SAC and the reference driver on "
+            "the validation (or appendix) friction, 5 laps, the off-track rule, seeds 0-2; "
+            "episodes are kept in OUT/<scenario>/episodes/ and skipped on a rerun. --tune runs "
+            "the fair tuning grid on envs/kart_tuning.toml; --tuned applies its tuning.json. "
+            "See docs/kart_study.md."
+        ),
+    )
+    k.add_argument("--scenario", default="validation", choices=["validation", "appendix"])
+    k.add_argument("--methods", nargs="+", help="agent presets (default: all eight)")
+    k.add_argument(
+        "--models", nargs="+", default=["learned", "oracle"], choices=["learned", "oracle"]
+    )
+    k.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds (0 1 2)")
+    k.add_argument("--laps", type=int, help="laps per episode (default 5)")
+    k.add_argument("--steps", type=int, help="override the steps per episode (default 6000)")
+    k.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
+    k.add_argument("--backend", default="local", choices=["local", "ray"])
+    k.add_argument("--out", default="runs/kart_study", help="output folder")
+    k.add_argument(
+        "--quick", action="store_true", help="smoke run: 1 seed, 150 steps, K = 64, T = 10"
+    )
+    k.add_argument("--tune", action="store_true", help="run the tuning grid instead")
+    k.add_argument("--tuning-seeds", nargs="+", type=int, help="override the tuning seeds")
+    k.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
+    k.add_argument("--no-gif", action="store_true", help="skip the MPPI/SMPPI GIF")
+    k.add_argument("--no-progress", action="store_true", help="no progress output")
+    k.set_defaults(func=_kart_study)
+
+
 def _add_train_rl(sub: Any) -> None:
     t = sub.add_parser(
         "train-rl",
@@ -294,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_pendulum_study(sub)
+    _add_kart_study(sub)
     _add_train_rl(sub)
     _add_compare(sub)
     _add_collect_data(sub)

@@ -64,6 +64,14 @@ class TrainingConfig:
             ``off_track = "terminate"``, so that leaving the track ends the training episode);
             they may not change the observation or action space. Evaluation and the saved
             metadata's ``env_kwargs`` use the env without them.
+        wrapper: ``"module:attribute"`` of a ``gymnasium.Wrapper`` laid over each training env
+            right after ``gymnasium.make`` (training only), e.g. the kart's random per-corner
+            friction (:class:`smppi_gym.suites.kart_friction.RandomCornerFriction`);
+            ``wrapper_kwargs`` are its keyword arguments.
+        eval_env_kwargs: env kwargs laid over the env's for the evaluations during training (the
+            policy kept and its reported score), e.g. a friction other than a held-out one; they
+            may not change the observation or action space and are not part of the metadata's
+            ``env_kwargs`` (the policy's interface).
     """
 
     timesteps: int = 20000
@@ -76,6 +84,23 @@ class TrainingConfig:
     normalize_actions: bool = True
     keep_best: bool = True
     env_kwargs: dict[str, Any] | None = None
+    wrapper: str | None = None
+    wrapper_kwargs: dict[str, Any] | None = None
+    eval_env_kwargs: dict[str, Any] | None = None
+
+
+def load_wrapper(target: str) -> Any:
+    """The wrapper class named by ``"module:attribute"`` (``ValueError`` naming the field)."""
+    import importlib
+
+    module, _, attr = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ValueError(
+            f"training.wrapper must be 'module:attribute' of an importable wrapper, got "
+            f"{target!r} ({err})"
+        ) from err
 
 
 class RandomResetOptions(gym.Wrapper):
@@ -112,6 +137,8 @@ def make_training_env(
     if cfg.episode_steps is not None:
         kwargs["max_episode_steps"] = int(cfg.episode_steps)
     env = gym.make(env_id, **kwargs)
+    if cfg.wrapper:
+        env = load_wrapper(cfg.wrapper)(env, **(cfg.wrapper_kwargs or {}))
     if cfg.reset_ranges:
         env = RandomResetOptions(env, dict(cfg.reset_ranges))
     if cfg.normalize_actions:
@@ -145,6 +172,20 @@ def evaluate_agent(
         "returns": returns,
         "seeds": [seed + i for i in range(episodes)],
     }
+
+
+def _check_same_spaces(
+    env_id: str, kwargs: dict[str, Any], obs_space: gym.Space[Any], act_space: gym.Space[Any]
+) -> None:
+    """``ValueError`` if the env built with ``kwargs`` has other spaces than the policy's."""
+    probe = gym.make(env_id, **kwargs)
+    same = probe.observation_space == obs_space and probe.action_space == act_space
+    probe.close()
+    if not same:
+        raise ValueError(
+            f"training env kwargs {kwargs} change the observation or action space of {env_id}; "
+            "put observation and action settings in the agent's env_kwargs"
+        )
 
 
 def _build_hyperparams(hp: dict[str, Any], action_dim: int) -> dict[str, Any]:
@@ -191,18 +232,9 @@ def train(
     probe = gym.make(env_id, **env_kwargs)
     env_obs_space, env_act_space = probe.observation_space, probe.action_space
     probe.close()
-    if cfg.env_kwargs:
-        train_probe = gym.make(env_id, **{**env_kwargs, **cfg.env_kwargs})
-        same = (
-            train_probe.observation_space == env_obs_space
-            and train_probe.action_space == env_act_space
-        )
-        train_probe.close()
-        if not same:
-            raise ValueError(
-                f"training.env_kwargs {cfg.env_kwargs} change the observation or action space "
-                f"of {env_id}; put observation and action settings in the agent's env_kwargs"
-            )
+    for extra in (cfg.env_kwargs, cfg.eval_env_kwargs):
+        if extra:
+            _check_same_spaces(env_id, {**env_kwargs, **extra}, env_obs_space, env_act_space)
     if not isinstance(env_act_space, spaces.Box):
         raise ValueError(f"{env_id}: SB3 agents need a Box action space, got {env_act_space}")
     vec = DummyVecEnv(
@@ -214,10 +246,11 @@ def train(
     model = cls(policy_name, vec, seed=seed, verbose=0, device="cpu", **hp)
     agent = SB3Agent.from_model(model, env_action_space=env_act_space, name=f"{algo}")
     history: list[dict[str, Any]] = []
+    eval_kwargs = {**env_kwargs, **(cfg.eval_env_kwargs or {})}
     best: dict[str, Any] = {"score": -np.inf, "state": None, "step": 0}
 
     def evaluate_now(step: int) -> None:
-        ev = evaluate_agent(agent, env_id, env_kwargs, cfg.eval_episodes, EVAL_SEED)
+        ev = evaluate_agent(agent, env_id, eval_kwargs, cfg.eval_episodes, EVAL_SEED)
         history.append({"timesteps": step, **{k: ev[k] for k in ("mean_reward", "std_reward")}})
         if ev["mean_reward"] > best["score"]:
             best.update(
@@ -250,7 +283,7 @@ def train(
     evaluate_now(int(model.num_timesteps))
     if cfg.keep_best and best["state"] is not None:
         model.policy.load_state_dict(best["state"])
-    final = evaluate_agent(agent, env_id, env_kwargs, cfg.final_eval_episodes, FINAL_EVAL_SEED)
+    final = evaluate_agent(agent, env_id, eval_kwargs, cfg.final_eval_episodes, FINAL_EVAL_SEED)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     model.policy.save(str(tmp))
@@ -276,6 +309,7 @@ def train(
             "std_reward": final["std_reward"],
             "returns": final["returns"],
             "seeds": final["seeds"],
+            "env_kwargs": eval_kwargs,
             "note": "env as registered, deterministic policy, seeds disjoint from selection",
         },
         "selected_at_timesteps": best["step"] if cfg.keep_best else int(model.num_timesteps),

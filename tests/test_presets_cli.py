@@ -26,7 +26,10 @@ AGENT_PRESETS = [
 ]
 ENV_PRESETS = [
     "kart_mpc_short",
+    "kart_study",
+    "kart_study_appendix",
     "kart_tiny",
+    "kart_tuning",
     "kart_validation",
     "pendulum_compare",
     "pendulum_swingup",

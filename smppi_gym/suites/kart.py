@@ -174,6 +174,19 @@ def score(episode: Any) -> dict[str, float]:
     return scores
 
 
+def corner_extremes(summary: dict[str, Any]) -> dict[str, float]:
+    """Per corner ``C{c}_min_speed_mps`` and ``C{c}_max_slip_deg``: the minimum speed and the
+    max |slip angle| over its completed traversals (NaN: none), from an episode summary (the
+    paper's per-corner rows)."""
+    min_speed = {str(k): v for k, v in summary["corner_min_speed"].items()}
+    max_slip = {str(k): v for k, v in summary["corner_max_slip"].items()}
+    out: dict[str, float] = {}
+    for c in CORNERS:
+        out[f"C{c}_min_speed_mps"] = _nan_if_none(min_speed.get(str(c)))
+        out[f"C{c}_max_slip_deg"] = float(np.degrees(_nan_if_none(max_slip.get(str(c)))))
+    return out
+
+
 TABLE_COLUMNS = (
     ("laps", "laps", 1),
     ("lap time s", "lap_time_mean_s", 2),

@@ -64,9 +64,11 @@ def plot_trajectory_figure(episodes: Sequence[Any], out: Path) -> Path:
     return path
 
 
-def plot_corner_times(episodes: Sequence[Any], out: Path) -> Path:
-    """``kart_corners.png``: per corner, each agent's mean traversal time over its episodes (no
-    bar where the corner was never completed)."""
+def plot_corner_times(
+    episodes: Sequence[Any], out: Path, name: str = "kart_corners.png", title: str = ""
+) -> Path:
+    """``out/name`` (default ``kart_corners.png``): per corner, each agent's mean traversal time
+    over its episodes (no bar where the corner was never completed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,10 +93,10 @@ def plot_corner_times(episodes: Sequence[Any], out: Path) -> Path:
                 ax.text(p, 0.1, "N/A", ha="center", va="bottom", rotation=90, fontsize=7)
     ax.set_xticks(x, [f"C{c}" for c in CORNERS])
     ax.set_ylabel("mean traversal time (s)")
-    ax.set_title("corner traversal times (N/A: never completed)", fontsize=10)
+    ax.set_title(f"{title}corner traversal times (N/A: never completed)", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
-    path = out / "kart_corners.png"
+    path = out / name
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

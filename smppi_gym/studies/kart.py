@@ -1,0 +1,388 @@
+"""The paper's kart study (section V): every smoothing method, SAC and the reference driver on
+the validation friction, 5 laps, the off-track rule, several seeds, the learned model and the
+oracle as a control (``smppi-gym kart-study``; the protocol is in ``docs/kart_study.md``).
+
+The study is a generator of episode specs for the comparison runner (:mod:`smppi_gym.runner`):
+episodes are kept in ``OUT/<scenario>/episodes/`` (``OUT/<scenario>/tuning_episodes/`` for the
+grid) and skipped on a rerun, a failing one is reported by id and left out of the table, and the
+runner's backends (local processes or Ray) run them. Tuning is fair: every MPC method gets the
+same grid (:data:`TUNING_GRID`) on ``envs/kart_tuning.toml`` (another friction, seeds disjoint
+from the reported ones), ranked by the score declared in :func:`tuning_score`.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from smppi_gym.presets import EnvPreset, agent_kind, load_agent_preset, load_env_preset
+from smppi_gym.runner.backends import run_episodes
+from smppi_gym.runner.episodes import EpisodeResult
+from smppi_gym.runner.specs import EpisodeSpec
+from smppi_gym.runner.specs import make_specs as runner_specs
+from smppi_gym.studies.kart_report import gif_end_s, gif_pair, markdown_table, write_figures
+from smppi_gym.suites.kart import corner_extremes
+from smppi_gym.suites.kart_figures import CORNERS
+
+MPC_METHODS = (
+    "mppi",
+    "mppi_sgf_noise",
+    "mppi_sgf_control",
+    "mppi_action_cost",
+    "smppi_no_omega",
+    "smppi",
+)
+BASELINES = ("sac", "reference_driver")
+METHODS = MPC_METHODS + BASELINES
+MODELS = ("learned", "oracle")
+STUDY_PRESETS = {"validation": "kart_study", "appendix": "kart_study_appendix"}
+TUNING_PRESET = "kart_tuning"
+V_REF = {"validation": 40.0 / 3.6, "appendix": 60.0 / 3.6}
+"""The reference speed (m/s) of each scenario: the cost's v_ref, the MPC's initial action and
+prior mean, and the reference driver's v_max."""
+ORACLE_SAMPLES = 2000
+"""K of the oracle rows: the plant's twin is ~5x dearer per sample than the MLP (DESIGN 9)."""
+
+# The fair tuning grid, the same for every MPC method: a noise standard-deviation multiplier
+# (Sigma scales by its square; for SMPPI the derivative noise) and a temperature multiplier
+# (lambda = 15 and 150: with K = 10000 and a 10000-per-step track penalty the weights are nearly
+# one-hot at 15, so only a larger lambda averages more samples). Six settings.
+TUNING_GRID: tuple[dict[str, float], ...] = tuple(
+    {"noise_scale": s, "temperature_scale": t}
+    for s, t in itertools.product((0.5, 1.0, 2.0), (1.0, 10.0))
+)
+TUNING_SCORE = (
+    "summed over the tuning seeds: most laps, then fewest resets, then the shortest mean lap "
+    "time, then the longest progress along the centre line (declared before the run)"
+)
+
+
+@dataclass(frozen=True)
+class StudySize:
+    """How big the study's episodes are. ``None`` keeps the preset's value (for ``num_samples``:
+    the preset's K, :data:`ORACLE_SAMPLES` for the oracle rows)."""
+
+    laps: int = 5
+    steps: int | None = None
+    num_samples: int | None = None
+    horizon: int | None = None
+    tuning_steps: int | None = None
+
+
+QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60)
+"""``--quick``: a smoke run (15 s of driving, K = 64, T = 10), for tests."""
+
+
+def is_mpc(method: str) -> bool:
+    name, table = load_agent_preset(method, STUDY_ENV_ID)
+    return agent_kind(table, name) == "mpc"
+
+
+STUDY_ENV_ID = "smppi_gym/KartTrack-v0"
+
+
+def study_preset(
+    scenario: str, size: StudySize, seeds: Sequence[int] | None = None, *, tuning: bool = False
+) -> EnvPreset:
+    """The env preset the study runs: ``envs/kart_study.toml`` (or ``_appendix``, or with
+    ``tuning`` ``envs/kart_tuning.toml``) with ``size``'s laps and steps (the env's own step
+    limit follows) and ``seeds`` (default: the preset's reporting or tuning seeds)."""
+    if scenario not in STUDY_PRESETS:
+        raise ValueError(f"scenario must be one of {list(STUDY_PRESETS)}, got {scenario!r}")
+    if size.laps < 1:
+        raise ValueError(f"laps must be a positive integer, got {size.laps}")
+    preset = load_env_preset(TUNING_PRESET if tuning else STUDY_PRESETS[scenario])
+    steps = int((size.tuning_steps if tuning else size.steps) or preset.steps)
+    kwargs = dict(preset.kwargs, max_episode_steps=steps)
+    if not tuning:
+        kwargs["n_laps"] = size.laps
+    chosen = tuple(seeds) if seeds else (preset.tuning_seeds if tuning else preset.seeds)
+    return replace(preset, kwargs=kwargs, steps=steps, seeds=chosen)
+
+
+def grid_overrides(config: Mapping[str, Any], point: Mapping[str, float]) -> dict[str, Any]:
+    """The controller-config overrides of one tuning-grid point on a preset's ``config``."""
+    sigma = np.asarray(config["noise_sigma"], dtype=np.float64) * point["noise_scale"] ** 2
+    return {
+        "noise_sigma": sigma.tolist() if sigma.ndim else float(sigma),
+        "temperature": float(config["temperature"]) * point["temperature_scale"],
+    }
+
+
+def agent_updates(
+    method: str,
+    model: str,
+    scenario: str,
+    size: StudySize,
+    config_overrides: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The table updates of one study agent: for an MPC method its ``model`` (the oracle also
+    asks for the ``full`` observation and K = :data:`ORACLE_SAMPLES`), the scenario's v_ref on
+    the cost and on the initial action / prior mean, ``size``'s K and T, then
+    ``config_overrides`` (a grid point or the tuned values); the reference driver's v_max."""
+    name, table = load_agent_preset(method, STUDY_ENV_ID)
+    kind = agent_kind(table, name)
+    v_ref = V_REF[scenario]
+    if kind == "reference_driver":
+        return {"v_max": v_ref}
+    if kind != "mpc":
+        return {}
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {list(MODELS)}, got {model!r}")
+    base = table["config"]
+    config: dict[str, Any] = {}
+    if model == "oracle":
+        config["num_samples"] = min(int(base["num_samples"]), ORACLE_SAMPLES)
+    if size.num_samples is not None:
+        config["num_samples"] = size.num_samples
+    if size.horizon is not None:
+        config["horizon"] = size.horizon
+    for key in ("prior_mean", "initial_action"):
+        if key in base:
+            config[key] = [float(base[key][0]), v_ref]
+    config.update(config_overrides or {})
+    updates: dict[str, Any] = {"model": model, "config": config, "cost": {"v_ref": v_ref}}
+    if model == "oracle":
+        updates["env_kwargs"] = {"observation": "full"}
+    return updates
+
+
+def make_specs(
+    preset: EnvPreset,
+    methods: Sequence[str],
+    models: Sequence[str],
+    scenario: str,
+    size: StudySize,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    *,
+    tag: str = "",
+) -> list[EpisodeSpec]:
+    """Runner specs for method x model x seed (the baselines once, without a model);
+    ``overrides["model/method"]`` are controller-config overrides (grid point or tuned)."""
+    specs: list[EpisodeSpec] = []
+    for method in methods:
+        for model in models if is_mpc(method) else ("none",):
+            extra = (overrides or {}).get(f"{model}/{method}")
+            updates = agent_updates(method, model, scenario, size, extra)
+            specs += runner_specs(
+                preset,
+                [method],
+                table_updates={method: updates},
+                tag=(f"__{model}" if is_mpc(method) else "") + tag,
+            )
+    return specs
+
+
+def _mean_abs_diff(actions: np.ndarray) -> list[float]:
+    return (
+        np.abs(np.diff(actions, axis=0)).mean(axis=0).tolist() if len(actions) > 1 else [0.0, 0.0]
+    )
+
+
+def episode_row(episode: EpisodeResult) -> dict[str, Any]:
+    """The study's view of one episode: the kart suite's scores (laps, resets, lap and corner
+    times, slowest corner speed, max slip), per corner min speed (km/h) and max slip (deg),
+    progress (m), mean |delta a| per action dimension in physical units, plan change (fraction
+    of the action range, NaN for agents without a plan) and the median act time."""
+    from smppi_gym.envs.kart.core import OFF_TRACK_PENALTY
+    from smppi_gym.suites.kart_study_figures import physical_actions
+
+    spec, scores = episode.spec, episode.scores
+    summary = episode.env_summary or {}
+    row: dict[str, Any] = {
+        "method": spec.agent,
+        "label": spec.label,
+        "model": str(spec.table_updates.get("model", "none")),
+        "seed": spec.seed,
+        "steps": len(episode.actions),
+        **{k: scores[k] for k in ("laps", "resets", "lap_time_mean_s")},
+        **{f"C{c}_s": scores[f"C{c}_s"] for c in CORNERS},
+    }
+    for key, value in corner_extremes(summary).items():
+        row[key.replace("_mps", "_kmh")] = value * 3.6 if key.endswith("_mps") else value
+    row["min_speed_kmh"] = scores["min_speed_mps"] * 3.6
+    row["max_slip_deg"] = scores["max_slip_deg"]
+    row["progress_m"] = float(-episode.costs.sum() + OFF_TRACK_PENALTY * scores["resets"])
+    da = _mean_abs_diff(physical_actions(episode))
+    row["da_steer_rad"], row["da_speed_mps"] = da
+    row["plan_change_steer"], row["plan_change_speed"] = episode.metrics["plan_change"][:2]
+    row["act_ms_median"] = float(np.median(episode.act_seconds) * 1e3)
+    row["overrides"] = json.dumps(spec.table_updates.get("config", {}), sort_keys=True)
+    return row
+
+
+def tuning_score(rows: Sequence[Mapping[str, Any]]) -> tuple[float, float, float, float]:
+    """The tuning score of one grid point over its seeds' rows, smaller is better:
+    ``(-laps, resets, mean lap time (inf without a lap), -progress)`` (:data:`TUNING_SCORE`)."""
+    if not rows:
+        raise ValueError("tuning_score needs at least one row")
+    lap_times = [float(r["lap_time_mean_s"]) for r in rows if math.isfinite(r["lap_time_mean_s"])]
+    return (
+        -float(sum(r["laps"] for r in rows)),
+        float(sum(r["resets"] for r in rows)),
+        float(np.mean(lap_times)) if lap_times else math.inf,
+        -float(sum(r["progress_m"] for r in rows)),
+    )
+
+
+def _run(
+    specs: Sequence[EpisodeSpec], folder: Path, workers: int, backend: str, progress: bool
+) -> tuple[list[EpisodeResult], list[dict[str, str]]]:
+    """Run (or resume from ``folder``) the specs; ``ValueError`` only if every one failed."""
+    episodes, failures, _ = run_episodes(
+        specs, folder, workers=workers, backend=backend, progress=progress
+    )
+    if failures and not episodes:
+        listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
+        raise ValueError(f"every study episode failed: {listed}")
+    return episodes, failures
+
+
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    """``rows`` (dicts with the same keys) as CSV, written through a temporary file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def tune(
+    out: Path,
+    *,
+    scenario: str = "validation",
+    methods: Sequence[str] = MPC_METHODS,
+    models: Sequence[str] = ("learned",),
+    size: StudySize = StudySize(),
+    seeds: Sequence[int] | None = None,
+    workers: int = 2,
+    backend: str = "local",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run :data:`TUNING_GRID` for every MPC method and model on the tuning preset and pick each
+    one's best point by :func:`tuning_score`. Writes ``OUT/<scenario>/tuning.csv`` (one row per
+    episode, with its grid point) and ``tuning.json`` (grid, score order, chosen points, the
+    values ``--tuned`` applies); returns the JSON's content."""
+    preset = study_preset(scenario, size, seeds, tuning=True)
+    mpc = [m for m in methods if is_mpc(m)]
+    point_of: dict[str, int] = {}
+    specs: list[EpisodeSpec] = []
+    for k, point in enumerate(TUNING_GRID):
+        grid = {
+            f"{model}/{m}": grid_overrides(load_agent_preset(m, STUDY_ENV_ID)[1]["config"], point)
+            for m in mpc
+            for model in models
+        }
+        batch = make_specs(preset, mpc, models, scenario, size, grid, tag=f"__grid{k}")
+        point_of.update({s.episode_id: k for s in batch})
+        specs += batch
+    folder = out / scenario
+    episodes, failures = _run(specs, folder / "tuning_episodes", workers, backend, progress)
+    rows = [{"grid": point_of[ep.spec.episode_id], **episode_row(ep)} for ep in episodes]
+    write_csv(folder / "tuning.csv", rows)
+    chosen: dict[str, Any] = {}
+    for model, m in itertools.product(models, mpc):
+        mine = [r for r in rows if r["model"] == model and r["method"] == m]
+        scores = {
+            k: tuning_score([r for r in mine if r["grid"] == k])
+            for k in sorted({r["grid"] for r in mine})
+        }
+        if not scores:
+            continue
+        best = min(scores, key=lambda k: scores[k])
+        config = load_agent_preset(m, STUDY_ENV_ID)[1]["config"]
+        chosen[f"{model}/{m}"] = {
+            "grid_index": best,
+            "point": TUNING_GRID[best],
+            "overrides": grid_overrides(config, TUNING_GRID[best]),
+            "score": list(scores[best]),
+            "scores": {str(k): list(v) for k, v in scores.items()},
+        }
+    result = {
+        "scenario": scenario,
+        "tuning_preset": {"name": preset.name, "kwargs": preset.kwargs, "steps": preset.steps},
+        "seeds": list(preset.seeds),
+        "grid": list(TUNING_GRID),
+        "score": "tuple (-laps, resets, mean lap time s, -progress m), smaller is better: "
+        + TUNING_SCORE,
+        "chosen": chosen,
+        "failures": failures,
+    }
+    (folder / "tuning.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    return result
+
+
+def load_tuned(path: Path) -> dict[str, dict[str, Any]]:
+    """The ``model/method -> config overrides`` of a ``tuning.json`` written by :func:`tune`."""
+    try:
+        chosen = json.loads(Path(path).read_text())["chosen"]
+        return {key: dict(c["overrides"]) for key, c in chosen.items()}
+    except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
+        raise ValueError(f"--tuned {path}: not a kart-study tuning.json ({err})") from err
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` wrote: the rows, the table, the figures and the failures."""
+
+    rows: list[dict[str, Any]]
+    table: str
+    figures: list[Path]
+    failures: list[dict[str, str]]
+
+
+def run_study(
+    out: Path,
+    *,
+    scenario: str = "validation",
+    methods: Sequence[str] = METHODS,
+    models: Sequence[str] = MODELS,
+    seeds: Sequence[int] | None = None,
+    size: StudySize = StudySize(),
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    workers: int = 2,
+    backend: str = "local",
+    progress: bool = True,
+    gif: bool = True,
+) -> StudyResult:
+    """Run the study (resuming from ``OUT/<scenario>/episodes/``) and write, in
+    ``OUT/<scenario>/``, ``episodes.csv``, ``table.md`` (ours beside the paper's), the figures
+    and, with ``gif``, ``kart_mppi_smppi.gif`` (MPPI and SMPPI through C1-C2, learned model)."""
+    from smppi_gym.suites.kart_study_figures import write_side_by_side_gif
+
+    preset = study_preset(scenario, size, seeds)
+    specs = make_specs(preset, methods, models, scenario, size, overrides)
+    folder = out / scenario
+    episodes, failures = _run(specs, folder / "episodes", workers, backend, progress)
+    rows = [episode_row(ep) for ep in episodes]
+    write_csv(folder / "episodes.csv", rows)
+    title = (
+        f"KartTrack {scenario} friction, {size.laps} laps, {preset.steps} steps, seeds "
+        f"{list(preset.seeds)}{' (tuned)' if overrides else ' (preset settings)'}"
+    )
+    table = markdown_table(rows, title)
+    if failures:
+        table += (
+            "\nFailed episodes (left out): "
+            + "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
+            + "\n"
+        )
+    (folder / "table.md").write_text(table)
+    figures = write_figures(episodes, folder, scenario)
+    pair = gif_pair(episodes, "learned") or gif_pair(episodes, "oracle")
+    if gif and pair:
+        figures.append(
+            write_side_by_side_gif(pair, folder / "kart_mppi_smppi.gif", until_s=gif_end_s(pair))
+        )
+    return StudyResult(rows, table, figures, failures)

@@ -1,0 +1,242 @@
+"""The kart study (`smppi-gym kart-study`): its specs, tuning score, table, replay, the SAC
+training friction and a --quick run end to end."""
+
+import json
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import smppi_gym  # noqa: F401
+from smppi_gym.cli import main
+from smppi_gym.envs.kart.track import friction_profile
+from smppi_gym.runner.episodes import run_spec
+from smppi_gym.studies import kart as study
+from smppi_gym.studies.kart_report import PAPER_CORNER_TIMES, cell, markdown_table
+from smppi_gym.suites.kart_friction import RandomCornerFriction, draw_friction, held_out_profiles
+from smppi_gym.suites.kart_study_figures import replay, reset_steps
+
+KART_ID = "smppi_gym/KartTrack-v0"
+
+
+def _full_specs(scenario="validation"):
+    preset = study.study_preset(scenario, study.StudySize())
+    return preset, study.make_specs(
+        preset, study.METHODS, study.MODELS, scenario, study.StudySize()
+    )
+
+
+def test_study_specs_cover_every_method_model_and_seed_at_5_laps():
+    preset, specs = _full_specs()
+    assert preset.seeds == (0, 1, 2)
+    # 6 MPC methods x 2 models x 3 seeds + SAC and the driver x 3 seeds
+    assert len(specs) == 6 * 2 * 3 + 2 * 3
+    assert len({s.episode_id for s in specs}) == len(specs)
+    for s in specs:
+        assert s.env_kwargs["n_laps"] == 5 and s.env_kwargs["scenario"] == "validation"
+        assert s.env_kwargs["max_episode_steps"] == s.steps == 6000
+        assert s.env_kwargs.get("off_track", "reset") == "reset"
+    oracle = [s for s in specs if s.table_updates.get("model") == "oracle"]
+    assert len(oracle) == 18
+    assert all(s.env_kwargs["observation"] == "full" for s in oracle)
+    assert all(s.table_updates["config"]["num_samples"] == study.ORACLE_SAMPLES for s in oracle)
+    learned = [s for s in specs if s.table_updates.get("model") == "learned"]
+    assert all("num_samples" not in s.table_updates["config"] for s in learned)
+    assert {s.agent for s in specs if "model" not in s.table_updates} == set(study.BASELINES)
+
+
+def test_tuning_runs_another_friction_on_disjoint_seeds():
+    size = study.StudySize()
+    tuning = study.study_preset("validation", size, tuning=True)
+    _, report = _full_specs()
+    assert set(tuning.seeds).isdisjoint({s.seed for s in report})
+    assert tuning.kwargs["scenario"] == "custom"
+    tuned = friction_profile("custom", corner_mu=tuning.kwargs["corner_mu"], base_mu=0.85)
+    assert tuned.corner_mu != friction_profile("validation").corner_mu
+    grid_specs = study.make_specs(tuning, ["mppi"], ["learned"], "validation", size)
+    assert all(s.env_kwargs["n_laps"] == 1 for s in grid_specs)
+
+
+def test_the_grid_is_the_same_for_every_method_and_scales_noise_and_temperature():
+    assert len(study.TUNING_GRID) == 6
+    config = {"noise_sigma": [4.0, 3.0], "temperature": 15.0}
+    over = study.grid_overrides(config, {"noise_scale": 2.0, "temperature_scale": 10.0})
+    assert over == {"noise_sigma": [16.0, 12.0], "temperature": 150.0}
+
+
+def test_appendix_sets_v_ref_on_cost_initial_action_and_driver():
+    v = 60.0 / 3.6
+    mppi = study.agent_updates("mppi", "learned", "appendix", study.StudySize())
+    assert mppi["cost"]["v_ref"] == pytest.approx(v)
+    assert mppi["config"]["prior_mean"] == [0.0, pytest.approx(v)]
+    smppi = study.agent_updates("smppi", "learned", "appendix", study.StudySize())
+    assert smppi["config"]["initial_action"] == [0.0, pytest.approx(v)]
+    assert study.agent_updates("reference_driver", "none", "appendix", study.StudySize()) == {
+        "v_max": pytest.approx(v)
+    }
+    _, specs = _full_specs("appendix")
+    assert {s.env_kwargs["scenario"] for s in specs} == {"appendix"}
+    with pytest.raises(ValueError, match="scenario must be one of"):
+        study.study_preset("uniform", study.StudySize())
+    with pytest.raises(ValueError, match="model must be one of"):
+        study.agent_updates("mppi", "analytic", "validation", study.StudySize())
+
+
+def _row(laps=0, resets=0, lap_time=math.nan, progress=0.0):
+    return {"laps": laps, "resets": resets, "lap_time_mean_s": lap_time, "progress_m": progress}
+
+
+def test_tuning_score_orders_laps_then_resets_then_lap_time_then_progress():
+    ranked = [
+        [_row(laps=1, resets=3, lap_time=120.0)],
+        [_row(laps=0, resets=0, progress=900.0)],
+        [_row(laps=0, resets=1, progress=990.0)],
+        [_row(laps=0, resets=1, progress=500.0)],
+    ]
+    scores = [study.tuning_score(r) for r in ranked]
+    assert scores == sorted(scores)
+    faster = study.tuning_score([_row(laps=1, lap_time=100.0)])
+    assert faster < study.tuning_score([_row(laps=1, lap_time=110.0)])
+    with pytest.raises(ValueError, match="at least one row"):
+        study.tuning_score([])
+
+
+def test_table_has_our_rows_and_the_papers():
+    base = {
+        "method": "smppi",
+        "label": "SMPPI",
+        "model": "learned",
+        **{k: 1.0 for _, k, _ in study_columns()},
+        **{f"C{c}_min_speed_kmh": 20.0 for c in range(1, 7)},
+        **{f"C{c}_max_slip_deg": 5.0 for c in range(1, 7)},
+    }
+    rows = [base, {**base, "C3_s": math.nan}]
+    table = markdown_table(rows, "test")
+    for label in PAPER_CORNER_TIMES:
+        assert f"| paper: {label} | CarMaker |" in table
+    assert "| SMPPI | learned | 2 |" in table
+    assert "1.00 (1/2)" in table  # C3 completed on one seed of two
+    assert "24.71 / 5.34" in table  # the paper's SMPPI w/ Omega C1 min speed / max slip
+    assert cell([math.nan, math.nan], 2) == "N/A"
+
+
+def study_columns():
+    from smppi_gym.studies.kart_report import MAIN_COLUMNS
+
+    return MAIN_COLUMNS
+
+
+@pytest.fixture(scope="module")
+def quick_mpc_episode():
+    preset = study.study_preset("validation", study.QUICK, [3])
+    (spec,) = study.make_specs(preset, ["smppi"], ["learned"], "validation", study.QUICK)
+    return run_spec(spec)
+
+
+def test_replaying_the_recorded_actions_reproduces_the_trajectory(quick_mpc_episode):
+    states, frames = replay(quick_mpc_episode, render=True, frame_every=50)
+    np.testing.assert_array_equal(states, quick_mpc_episode.states)
+    assert len(frames) == 3 and frames[0].ndim == 3 and frames[0].shape[2] == 3
+    jumps = reset_steps(quick_mpc_episode.states)
+    assert len(jumps) == quick_mpc_episode.scores["resets"]
+
+
+def test_row_reports_physical_smoothness_and_plan_change(quick_mpc_episode):
+    row = study.episode_row(quick_mpc_episode)
+    a = quick_mpc_episode.actions
+    assert row["da_steer_rad"] == pytest.approx(np.abs(np.diff(a[:, 0])).mean())
+    assert row["plan_change_steer"] > 0 and row["act_ms_median"] > 0
+    assert row["model"] == "learned" and row["steps"] == 150
+
+
+def test_friction_draws_are_seeded_and_stay_away_from_validation():
+    held = held_out_profiles()
+    assert held.shape == (1, 7)
+    draws = [
+        draw_friction(np.random.default_rng(7), (0.4, 1.0), (0.6, 1.0), held, 0.1) for _ in range(2)
+    ]
+    assert draws[0] == draws[1]
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        corners, base = draw_friction(rng, (0.4, 1.0), (0.6, 1.0), held, 0.1)
+        assert np.abs(held[0] - np.append(corners, base)).max() >= 0.1
+    # a range that only holds the validation profile cannot be drawn from
+    with pytest.raises(ValueError, match="widen the ranges"):
+        draw_friction(rng, (0.45, 0.95), (0.8, 0.8), held, 1.0)
+
+
+def test_random_friction_wrapper_rebuilds_the_env_at_each_reset():
+    env = RandomCornerFriction(
+        gym.make(KART_ID, observation="track", normalize_actions=True, max_episode_steps=7)
+    )
+    env.reset(seed=3)
+    first = env.unwrapped.friction
+    assert first.name == "custom" and env.spec.max_episode_steps == 7
+    env.reset()
+    assert env.unwrapped.friction != first
+    again = RandomCornerFriction(gym.make(KART_ID, observation="track", normalize_actions=True))
+    again.reset(seed=3)
+    assert again.unwrapped.friction == first
+    with pytest.raises(ValueError, match="corner_mu must be"):
+        RandomCornerFriction(gym.make(KART_ID), corner_mu=(1.0, 0.5))
+
+
+def test_training_wrapper_hook_and_its_errors():
+    from smppi_gym.rl import TrainingConfig, load_wrapper, make_training_env
+
+    cfg = TrainingConfig(
+        episode_steps=5,
+        wrapper="smppi_gym.suites.kart_friction:RandomCornerFriction",
+        wrapper_kwargs={"corner_mu": [0.5, 0.6]},
+    )
+    env = make_training_env(KART_ID, {"observation": "track", "normalize_actions": True}, cfg, 1)
+    assert max(env.unwrapped.friction.corner_mu) <= 0.6
+    with pytest.raises(ValueError, match=r"training\.wrapper"):
+        load_wrapper("smppi_gym.suites.kart_friction:Nope")
+
+
+def test_sac_preset_keeps_validation_held_out():
+    from smppi_gym.presets import load_agent_preset
+
+    _, table = load_agent_preset("sac", KART_ID)
+    assert "scenario" not in table["env_kwargs"]
+    training = table["training"]
+    assert training["wrapper"].endswith(":RandomCornerFriction")
+    assert training["eval_env_kwargs"]["scenario"] != "validation"
+
+
+def test_quick_study_end_to_end(tmp_path, capsys):
+    out = tmp_path / "study"
+    args = ["kart-study", "--quick", "--models", "learned", "--out", str(out)]
+    args += ["--methods", "mppi", "smppi", "reference_driver", "--workers", "1", "--no-progress"]
+    assert main(args) == 0
+    folder = out / "validation"
+    table = (folder / "table.md").read_text()
+    assert "| MPPI | learned | 1 |" in table and "| reference driver | none | 1 |" in table
+    for name in ("kart_paths_learned.png", "kart_commands_learned.png", "kart_corners_learned.png"):
+        assert (folder / name).stat().st_size > 10_000
+    from PIL import Image
+
+    gif = Image.open(folder / "kart_mppi_smppi.gif")
+    assert gif.n_frames > 10
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_quick_tuning_writes_grid_and_chosen_points(tmp_path):
+    size = study.StudySize(laps=1, num_samples=32, horizon=8, tuning_steps=15)
+    result = study.tune(
+        tmp_path, methods=["mppi"], size=size, seeds=[100], workers=1, progress=False
+    )
+    chosen = result["chosen"]["learned/mppi"]
+    assert chosen["point"] in study.TUNING_GRID and len(chosen["scores"]) == 6
+    best = min(chosen["scores"].values())
+    assert chosen["score"] == best
+    csv_text = (tmp_path / "validation" / "tuning.csv").read_text().splitlines()
+    assert csv_text[0].startswith("grid,") and len(csv_text) == 7
+    tuned = study.load_tuned(tmp_path / "validation" / "tuning.json")
+    assert tuned["learned/mppi"] == chosen["overrides"]
+    assert json.loads((tmp_path / "validation" / "tuning.json").read_text())["seeds"] == [100]
+    with pytest.raises(ValueError, match=r"not a kart-study tuning\.json"):
+        study.load_tuned(Path(tmp_path / "missing.json"))
