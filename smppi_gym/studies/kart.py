@@ -33,6 +33,7 @@ from smppi_gym.studies.kart_report import gif_end_s, gif_pair, markdown_table, w
 from smppi_gym.suites.kart import corner_extremes
 from smppi_gym.suites.kart_figures import CORNERS
 
+STUDY_ENV_ID = "smppi_gym/KartTrack-v0"
 MPC_METHODS = (
     "mppi",
     "mppi_sgf_noise",
@@ -83,11 +84,9 @@ QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60
 
 
 def is_mpc(method: str) -> bool:
+    """Whether the agent preset ``method`` is an MPC agent (it plans through a model)."""
     name, table = load_agent_preset(method, STUDY_ENV_ID)
     return agent_kind(table, name) == "mpc"
-
-
-STUDY_ENV_ID = "smppi_gym/KartTrack-v0"
 
 
 def study_preset(
