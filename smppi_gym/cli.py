@@ -73,9 +73,10 @@ def _kart_study(args: argparse.Namespace) -> int:
     seeds = args.seeds or ([0] if args.quick else None)
     out = Path(args.out)
     start = time.perf_counter()
+    models = args.models or (["learned"] if args.tune else list(study.MODELS))
     common = {
         "scenario": args.scenario,
-        "models": args.models,
+        "models": models,
         "size": size,
         "workers": args.workers,
         "backend": args.backend,
@@ -266,7 +267,10 @@ def _add_kart_study(sub: Any) -> None:
     k.add_argument("--scenario", default="validation", choices=["validation", "appendix"])
     k.add_argument("--methods", nargs="+", help="agent presets (default: all eight)")
     k.add_argument(
-        "--models", nargs="+", default=["learned", "oracle"], choices=["learned", "oracle"]
+        "--models",
+        nargs="+",
+        choices=["learned", "oracle"],
+        help="planning models (default: both; with --tune: learned)",
     )
     k.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds (0 1 2)")
     k.add_argument("--laps", type=int, help="laps per episode (default 5)")

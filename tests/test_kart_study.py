@@ -240,3 +240,20 @@ def test_quick_tuning_writes_grid_and_chosen_points(tmp_path):
     assert json.loads((tmp_path / "validation" / "tuning.json").read_text())["seeds"] == [100]
     with pytest.raises(ValueError, match=r"not a kart-study tuning\.json"):
         study.load_tuned(Path(tmp_path / "missing.json"))
+
+
+def test_eval_env_kwargs_may_not_change_the_policy_spaces(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from smppi_gym.rl import train
+
+    with pytest.raises(ValueError, match="change the observation or action space"):
+        train(
+            KART_ID,
+            "sac",
+            training={"timesteps": 10, "eval_env_kwargs": {"observation": "paper"}},
+            env_kwargs={"observation": "track", "normalize_actions": True},
+            out=tmp_path / "p.pt",
+            progress=False,
+            verbose=False,
+        )
+    assert not (tmp_path / "p.pt").exists()
