@@ -243,5 +243,6 @@ SUITE = register_suite(
         table_columns=TABLE_COLUMNS,
         figures=figures,
         default_agents=("mppi", "smppi", "sac"),
+        action_labels=("steering-wheel angle (rad)", "desired speed (m/s)"),
     )
 )
