@@ -175,6 +175,63 @@ def _train_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dagger(args: argparse.Namespace) -> int:
+    import torch
+
+    from smppi_gym.models.vehicle_mlp import TrainingConfig, load_model, save_model
+    from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS
+    from smppi_gym.studies.vehicle_dagger import DaggerConfig, run_dagger
+
+    torch.set_num_threads(args.threads)
+    config = DaggerConfig(
+        history=args.history,
+        rounds=args.rounds,
+        runs_per_round=args.runs_per_round,
+        agents=tuple(args.agents),
+        num_samples=args.num_samples,
+        steps=args.steps,
+        mu_low=args.mu_range[0],
+        mu_high=args.mu_range[1],
+        seed=args.seed,
+        training=TrainingConfig(epochs=args.epochs),
+    )
+    data, out = Path(args.data), Path(args.out)
+    result = run_dagger(data / "vehicle_train.npz", data / "vehicle_validation.npz", out, config)
+    if args.ship:
+        net, meta = load_model(out / "vehicle_mlp")
+        save_model(net, DEFAULT_WEIGHTS, meta)
+    print(
+        f"chose round {result['chosen_round']} of {len(result['rounds'])}; wrote "
+        f"{out}/dagger.json, vehicle_mlp.pt/.json, aggregate.npz, tuning_runs.npz in "
+        f"{result['seconds']:.0f} s"
+    )
+    return 0
+
+
+def _model_errors(args: argparse.Namespace) -> int:
+    from smppi_gym.studies.vehicle_dagger import model_error_report
+
+    variants = {}
+    for item in args.model:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise ValueError(f"--model takes NAME=PATH, got {item!r}")
+        variants[name] = path
+    table = model_error_report(
+        variants,
+        args.data,
+        args.out,
+        agents=args.agents,
+        steps=args.steps,
+        num_samples=args.num_samples,
+        seed=args.seed,
+        min_grip=args.min_grip,
+    )
+    print(table)
+    print(f"wrote {args.out}/model_errors.md, model_errors.json and mpc_runs.npz")
+    return 0
+
+
 def _add_pendulum_study(sub: Any) -> None:
     p = sub.add_parser(
         "pendulum-study",
@@ -288,6 +345,59 @@ def _add_train_model(sub: Any) -> None:
     m.set_defaults(func=_train_model)
 
 
+def _add_dagger(sub: Any) -> None:
+    g = sub.add_parser(
+        "dagger",
+        help="closed-loop data aggregation for the vehicle model (MPC runs at training frictions)",
+        description=(
+            "Train on collect-data's manoeuvres, then in rounds: run the MPC on the current model "
+            "round KartTrack at random per-corner training frictions, add the plant's transitions, "
+            "retrain; stop when SMPPI laps the tuning scenario without a reset. The validation "
+            "friction is never driven. Seeded."
+        ),
+    )
+    g.add_argument("--data", default="data", help="folder written by collect-data")
+    g.add_argument("--out", default="runs/dagger", help="output folder")
+    g.add_argument("--history", type=int, default=2, help="h of the model")
+    g.add_argument("--rounds", type=int, default=4, help="aggregation rounds at most")
+    g.add_argument("--runs-per-round", type=int, default=4, help="closed-loop runs per round")
+    g.add_argument("--agents", nargs="+", default=["smppi", "mppi"], help="MPC agent presets")
+    g.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
+    g.add_argument("--steps", type=int, default=1100, help="control steps per run")
+    g.add_argument(
+        "--mu-range", nargs=2, type=float, default=[0.45, 1.0], help="per-corner friction range"
+    )
+    g.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--threads", type=int, default=1, help="torch threads")
+    g.add_argument(
+        "--ship", action="store_true", help="also overwrite the default weights in the package"
+    )
+    g.set_defaults(func=_dagger)
+
+
+def _add_model_errors(sub: Any) -> None:
+    e = sub.add_parser(
+        "model-errors",
+        help="one- and 10-step errors of vehicle models, along MPC trajectories too",
+        description=(
+            "Errors of each model on the test split, smooth validation driving and the plant's "
+            "trajectories of the MPC planning through each model on the appendix friction."
+        ),
+    )
+    e.add_argument("--model", nargs="+", required=True, help="NAME=PATH of each weights file")
+    e.add_argument("--data", default="data", help="folder written by collect-data")
+    e.add_argument("--out", default="runs/model_errors", help="output folder")
+    e.add_argument("--agents", nargs="+", default=["smppi", "mppi"], help="MPC agent presets")
+    e.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
+    e.add_argument("--steps", type=int, default=1100, help="control steps per run")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--min-grip", type=float, default=0.8, help="near-limit rows: |v_x r| / (mu g) at least"
+    )
+    e.set_defaults(func=_model_errors)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
@@ -298,6 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_compare(sub)
     _add_collect_data(sub)
     _add_train_model(sub)
+    _add_dagger(sub)
+    _add_model_errors(sub)
     return parser
 
 

@@ -36,9 +36,14 @@ from smppi_gym.models.vehicle_mlp import (
 
 STATE_NAMES = ("v_x", "v_y", "r")
 ROLLOUT_STEPS = 40
+GRAVITY = 9.81
 TRAIN_FRACTION = 0.7
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vehicle_mlp.pt"
+VARIANT_WEIGHTS = {"default": DEFAULT_WEIGHTS, "paper": WEIGHTS_DIR / "vehicle_mlp_paper.pt"}
+"""The shipped model variants: ``default`` (what :func:`load_default_vehicle_model` loads, the
+closed-loop aggregated model) and ``paper`` (the paper's protocol: manoeuvre data only)."""
+TRAJECTORY_STEPS = 10
 
 # The paper's table (CarMaker data): RMS / max error, test and validation.
 PAPER_ERRORS = {
@@ -50,11 +55,13 @@ PAPER_ERRORS = {
 def split_windows(
     segments: Sequence[Segment], history: int, train_fraction: float = TRAIN_FRACTION
 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """(train inputs, targets), (test inputs, targets): chronological per segment."""
+    """(train inputs, targets), (test inputs, targets): chronological per segment; a segment
+    whose ``meta["train_all"]`` is true (closed-loop data aggregation) trains on all windows."""
     train_x, train_y, test_x, test_y = [], [], [], []
     for seg in segments:
         x, y = make_windows(seg.states, seg.actions, history)
-        cut = int(train_fraction * len(x))
+        # Closed-loop (aggregated) runs train whole: their tails hold the exits at the limit.
+        cut = len(x) if seg.meta.get("train_all", False) else int(train_fraction * len(x))
         train_x.append(x[:cut])
         train_y.append(y[:cut])
         test_x.append(x[cut:])
@@ -68,9 +75,11 @@ def split_windows(
 def held_out_segments(
     segments: Sequence[Segment], train_fraction: float = TRAIN_FRACTION
 ) -> list[Segment]:
-    """The held-out tail of every segment, for multi-step evaluation."""
+    """The held-out tail of every segment (none of a ``train_all`` one), for evaluation."""
     out = []
     for seg in segments:
+        if seg.meta.get("train_all", False):
+            continue
         cut = int(train_fraction * len(seg.actions))
         out.append(Segment(seg.states[cut:], seg.actions[cut:], seg.poses[cut:], seg.meta))
     return out
@@ -81,14 +90,48 @@ def _predict(net: VehicleMLP, inputs: np.ndarray) -> np.ndarray:
         return net(torch.as_tensor(inputs, dtype=torch.float32)).numpy().astype(np.float64)
 
 
+def grip_usage(segment: Segment, gravity: float = GRAVITY) -> np.ndarray:
+    """``(N + 1,)`` lateral acceleration over the grip limit, ``|v_x r| / (mu g)``, at each state
+    (steady-state ``a_y = v_x r``), with the road friction from ``meta["mu_trace"]`` or, for a
+    uniform road, ``meta["mu"]``; ``ValueError`` when the segment has neither."""
+    mu: Any = segment.meta.get("mu_trace", segment.meta.get("mu"))
+    if isinstance(mu, str) or mu is None:
+        raise ValueError(
+            f"segment {segment.meta.get('manoeuvre')!r} has no numeric friction "
+            f"(meta 'mu_trace' or 'mu'), got {mu!r}"
+        )
+    mu = np.broadcast_to(np.asarray(mu, np.float64), (len(segment.states),))
+    return np.abs(segment.states[:, 0] * segment.states[:, 2]) / (mu * gravity)
+
+
+def _window_mask(segment: Segment, history: int, min_grip: float | None) -> np.ndarray:
+    """Which states ``t = h - 1 .. N - 1`` may start a window: all, or those with grip usage
+    of at least ``min_grip``."""
+    n = len(segment.actions) - history + 1
+    if min_grip is None:
+        return np.ones(max(n, 0), bool)
+    return grip_usage(segment)[history - 1 : len(segment.actions)] >= min_grip
+
+
 def one_step_errors(
-    net: VehicleMLP | None, segments: Sequence[Segment], history: int
+    net: VehicleMLP | None,
+    segments: Sequence[Segment],
+    history: int,
+    *,
+    min_grip: float | None = None,
 ) -> dict[str, Any]:
-    """RMS and max error of the next state; ``net=None`` is the constant-velocity baseline."""
-    inputs, targets = zip(
-        *(make_windows(s.states, s.actions, history) for s in segments), strict=True
-    )
+    """RMS and max error of the next state; ``net=None`` is the constant-velocity baseline;
+    ``min_grip``: only windows whose last state uses at least that share of the grip
+    (:func:`grip_usage`), ``ValueError`` when none does."""
+    inputs, targets = [], []
+    for s in segments:
+        x, y = make_windows(s.states, s.actions, history)
+        mask = _window_mask(s, history, min_grip)
+        inputs.append(x[mask])
+        targets.append(y[mask])
     x, y = np.concatenate(inputs), np.concatenate(targets)
+    if len(x) == 0:
+        raise ValueError(f"no window with grip usage >= {min_grip} in {len(segments)} segments")
     pred = np.zeros_like(y) if net is None else _predict(net, x)
     err = pred - y
     return {
@@ -106,13 +149,18 @@ def rollout_errors(
     history: int,
     steps: int = ROLLOUT_STEPS,
     stride: int = 10,
+    *,
+    min_grip: float | None = None,
 ) -> dict[str, Any]:
-    """Open-loop errors over ``steps`` steps from windows every ``stride`` steps (batched)."""
+    """Open-loop errors over ``steps`` steps from windows every ``stride`` steps (batched);
+    ``min_grip``: only from starts at that grip usage or above (see :func:`one_step_errors`)."""
     starts = []
     for seg in segments:
         n = len(seg.actions)
+        mask = _window_mask(seg, history, min_grip)
         for t0 in range(history - 1, n - steps + 1, stride):
-            starts.append((seg, t0))
+            if mask[t0 - history + 1]:
+                starts.append((seg, t0))
     if not starts:
         raise ValueError(f"no segment is long enough for a {steps}-step rollout")
     b = len(starts)
@@ -334,3 +382,40 @@ def run_training(
 def load_default_vehicle_model(plant: str | None = None) -> tuple[VehicleMLP, ModelMetadata]:
     """The weights shipped in the package (``smppi_gym/models/weights/vehicle_mlp``)."""
     return load_model(DEFAULT_WEIGHTS, plant_hash=plant)
+
+
+def load_vehicle_variant(name: str, plant: str | None = None) -> tuple[VehicleMLP, ModelMetadata]:
+    """A shipped variant by name (:data:`VARIANT_WEIGHTS`); ``ValueError`` for another name."""
+    if name not in VARIANT_WEIGHTS:
+        raise ValueError(f"variant must be one of {sorted(VARIANT_WEIGHTS)}, got {name!r}")
+    return load_model(VARIANT_WEIGHTS[name], plant_hash=plant)
+
+
+def trajectory_errors(
+    net: VehicleMLP, segments: Sequence[Segment], *, min_grip: float | None = None
+) -> dict[str, Any]:
+    """One-step and :data:`TRAJECTORY_STEPS`-step RMS errors (every start) of ``net`` on
+    ``segments``, optionally only from states at ``min_grip`` grip usage or above."""
+    h = net.history
+    return {
+        "one_step": one_step_errors(net, segments, h, min_grip=min_grip),
+        "ten_step": rollout_errors(net, segments, h, TRAJECTORY_STEPS, 1, min_grip=min_grip),
+    }
+
+
+def trajectory_error_table(rows: Sequence[tuple[str, str, dict[str, Any]]]) -> str:
+    """Markdown: ``(model, data set, trajectory_errors(...))`` rows, then the paper's
+    one-step figures (it gives no multi-step ones)."""
+    lines = [
+        "| model | data | one-step RMS v_x / v_y / r | "
+        f"{TRAJECTORY_STEPS}-step RMS v_x / v_y / r |",
+        "|---|---|---|---|",
+    ]
+    for model, data, err in rows:
+        one = " / ".join(f"{err['one_step'][n]['rms']:.4f}" for n in STATE_NAMES)
+        ten = " / ".join(f"{err['ten_step'][n]['rms']:.3f}" for n in STATE_NAMES)
+        lines.append(f"| {model} | {data} | {one} | {ten} |")
+    for split in ("test", "validation"):
+        paper = " / ".join(f"{PAPER_ERRORS[split][n][0]:.4f}" for n in STATE_NAMES)
+        lines.append(f"| paper (CarMaker) | {split} | {paper} | - |")
+    return "\n".join(lines)

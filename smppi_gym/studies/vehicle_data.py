@@ -45,30 +45,52 @@ MANOEUVRES = (
 KMH = 1 / 3.6
 
 
-def _drive(
-    env: KartTrackEnv, policy: Any, steps: int, meta: dict[str, Any], seed: int
+def drive(
+    env: KartTrackEnv,
+    policy: Any,
+    steps: int,
+    meta: dict[str, Any],
+    seed: int,
+    *,
+    until_done: bool = False,
 ) -> Iterator[Segment]:
-    """Run ``policy(obs, info, step) -> action`` for ``steps`` steps, cutting at every reset."""
+    """Run ``policy(obs, info, step) -> action`` for ``steps`` steps, cutting at every reset.
+
+    Each segment's ``meta["mu_trace"]`` holds the road friction under the car at each state
+    (``N + 1`` values), so grip usage ``|a_y| / (mu g)`` can be computed on any friction
+    profile. ``until_done``: stop when the episode ends (its laps done) instead of starting
+    another, so ``env.episode_summary()`` still describes the run.
+    """
     obs, info = env.reset(seed=seed)
     actions: list[np.ndarray] = []
     states, poses = [obs[:3].astype(np.float64)], [obs[3:6].astype(np.float64)]
+    mus = [float(info["mu"])]
+
+    def segment() -> Segment:
+        seg_meta = dict(meta, mu_trace=[round(m, 4) for m in mus])
+        return Segment(np.array(states), np.array(actions), np.array(poses), seg_meta)
+
     for step in range(steps):
         action = np.asarray(policy(obs, info, step), dtype=np.float64)
         action = np.clip(action, env.params.action_low, env.params.action_high)
         obs, _, terminated, truncated, info = env.step(action)
         if info["off_track"] or terminated or truncated:
             if actions:
-                yield Segment(np.array(states), np.array(actions), np.array(poses), dict(meta))
+                yield segment()
+            if until_done and (terminated or truncated):
+                return
             if terminated or truncated:
                 obs, info = env.reset()
             actions = []
             states, poses = [obs[:3].astype(np.float64)], [obs[3:6].astype(np.float64)]
+            mus = [float(info["mu"])]
             continue
         actions.append(action)
         states.append(obs[:3].astype(np.float64))
         poses.append(obs[3:6].astype(np.float64))
+        mus.append(float(info["mu"]))
     if actions:
-        yield Segment(np.array(states), np.array(actions), np.array(poses), dict(meta))
+        yield segment()
 
 
 def _zigzag_policy(env: KartTrackEnv, rng: np.random.Generator) -> Any:
@@ -161,7 +183,7 @@ def collect(
             else:
                 policy = _highspeed_policy(env, rng, aware=highspeed == "aware")
         meta = {"mu": mu, "manoeuvre": name, "direction": direction, "seed": job_seed}
-        segments += list(_drive(env, policy, steps, meta, job_seed))
+        segments += list(drive(env, policy, steps, meta, job_seed))
     return segments
 
 
@@ -184,7 +206,7 @@ def collect_validation(
             "direction": direction,
             "seed": seed * 1000 + index,
         }
-        segments += list(_drive(env, _driver_policy(driver), steps, meta, seed * 1000 + index))
+        segments += list(drive(env, _driver_policy(driver), steps, meta, seed * 1000 + index))
     return segments
 
 
