@@ -122,8 +122,10 @@ def _collect_data(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     mu_values = args.mu or list(data.TRAINING_MU)
+    manoeuvres = data.MANOEUVRES + ((data.LIMIT_MANOEUVRE,) if args.limit else ())
     train = data.collect(
         mu_values=mu_values,
+        manoeuvres=manoeuvres,
         duration=args.duration,
         seed=args.seed,
         progress=not args.no_progress,
@@ -136,6 +138,7 @@ def _collect_data(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "duration_s": args.duration,
         "highspeed": args.highspeed,
+        "limit": args.limit,
     }
     train_path = save_segments(out / "vehicle_train.npz", train, kind="train", **common)
     val_path = save_segments(
@@ -192,6 +195,9 @@ def _dagger(args: argparse.Namespace) -> int:
         steps=args.steps,
         mu_low=args.mu_range[0],
         mu_high=args.mu_range[1],
+        base_low=args.base_range[0],
+        base_high=args.base_range[1],
+        tuning=json.loads(args.tuning),
         seed=args.seed,
         training=TrainingConfig(epochs=args.epochs),
     )
@@ -323,6 +329,11 @@ def _add_collect_data(sub: Any) -> None:
         default="aware",
         help="high-speed runs with the friction-aware driver (default) or the blind one",
     )
+    d.add_argument(
+        "--limit",
+        action="store_true",
+        help="add circles held at 0.6-1.1 of the grip limit at 9-16 m/s (not in the paper)",
+    )
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=_collect_data)
 
@@ -365,7 +376,15 @@ def _add_dagger(sub: Any) -> None:
     g.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
     g.add_argument("--steps", type=int, default=1100, help="control steps per run")
     g.add_argument(
-        "--mu-range", nargs=2, type=float, default=[0.45, 1.0], help="per-corner friction range"
+        "--mu-range", nargs=2, type=float, default=[0.55, 1.0], help="per-corner friction range"
+    )
+    g.add_argument(
+        "--base-range", nargs=2, type=float, default=[0.7, 0.95], help="friction range elsewhere"
+    )
+    g.add_argument(
+        "--tuning",
+        default='{"scenario": "appendix"}',
+        help="env kwargs (JSON) of the tuning scenario of the stopping rule",
     )
     g.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
     g.add_argument("--seed", type=int, default=0)

@@ -95,3 +95,19 @@ def test_bad_duration_is_rejected_by_name(duration):
         collect(progress=False, duration=duration, mu_values=[0.5])
     with pytest.raises(ValueError, match="duration"):
         collect_validation(duration=duration)
+
+
+def test_limit_circles_sit_near_the_grip_limit_at_speed():
+    from smppi_gym.models.vehicle_training import grip_usage
+    from smppi_gym.studies.vehicle_data import LIMIT_MANOEUVRE
+
+    (seg,) = collect(mu_values=[0.6], manoeuvres=[LIMIT_MANOEUVRE], duration=30.0, progress=False)
+    usage, speed = grip_usage(seg), seg.states[:, 0]
+    at_limit = (usage > 0.8) & (usage < 1.05) & (speed > 9.0)
+    assert at_limit.mean() > 0.3, at_limit.mean()
+    # the paper's sliding manoeuvre, for contrast, rarely holds the limit at speed
+    (slide,) = collect(
+        mu_values=[0.6], manoeuvres=[("sliding", "open")], duration=30.0, progress=False
+    )
+    slide_usage = grip_usage(slide)
+    assert ((slide_usage > 0.8) & (slide.states[:, 0] > 9.0)).mean() < at_limit.mean() / 2

@@ -10,12 +10,15 @@ per run: each corner's mu uniform in ``[mu_low, mu_high]``, the rest of the trac
 is never driven.
 
 Stopping rule: after each round the model drives the *tuning* scenario (a friction profile that
-is neither a training draw nor the validation one; by default the validation's corner values in
-reverse order, [0.45, ..., 0.95], 0.8 elsewhere) with SMPPI for one lap; the loop stops at the
-first round that laps it without a reset, or after ``rounds`` rounds. The round with the best
-tuning score (fewest resets, then most progress, then the shortest lap) is kept. The tuning runs
-are never trained on: pooled over the rounds they are the held-out "MPC near the limit" set of
-the model report.
+is neither a training draw nor the validation one; by default the paper's appendix profile)
+with SMPPI for one lap; the loop stops at the first round that laps it without a reset, or after
+``rounds`` rounds. The round with the best tuning score (fewest resets, then most corners done,
+then the shortest lap) is kept. The tuning runs are never trained on.
+
+The model sees no friction: what it predicts at the limit is an average over the training
+frictions, with its h-step history as the only hint of the road. A friction-blind MPC cannot
+take a corner much slipperier than it believes (measured: the plant's own twin believing
+mu = 0.8 leaves a mu = 0.45 corner), which is why the default corner range starts at 0.55.
 """
 
 from __future__ import annotations
@@ -49,13 +52,9 @@ from smppi_gym.presets import load_agent_preset
 from smppi_gym.studies.vehicle_data import drive
 
 KART_ID = "smppi_gym/KartTrack-v0"
-TUNING_FRICTION: dict[str, Any] = {
-    "scenario": "custom",
-    "corner_mu": [0.45, 0.55, 0.65, 0.75, 0.85, 0.95],
-    "base_mu": 0.8,
-}
-"""The tuning scenario: the validation corners' values in reverse order (held out from training
-and distinct from the validation profile)."""
+TUNING_FRICTION: dict[str, Any] = {"scenario": "appendix"}
+"""The tuning scenario: the paper's appendix friction (corners 1.0 ... 0.75, 0.9 elsewhere),
+held out from training and distinct from the validation profile."""
 
 
 @dataclass(frozen=True)
@@ -83,10 +82,10 @@ class DaggerConfig:
     agents: tuple[str, ...] = ("smppi", "mppi")
     num_samples: int = 2000
     steps: int = 1100
-    mu_low: float = 0.45
+    mu_low: float = 0.55
     mu_high: float = 1.0
-    base_low: float = 0.6
-    base_high: float = 1.0
+    base_low: float = 0.7
+    base_high: float = 0.95
     tuning: dict[str, Any] = field(default_factory=lambda: dict(TUNING_FRICTION))
     seed: int = 0
     training: TrainingConfig = TrainingConfig()

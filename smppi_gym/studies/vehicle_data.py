@@ -42,6 +42,8 @@ MANOEUVRES = (
     ("highspeed", "cw"),
     ("sliding", "open"),
 )
+LIMIT_MANOEUVRE = ("limit", "open")
+"""Not in the paper: circles held near the grip limit at 9-16 m/s (``collect-data --limit``)."""
 KMH = 1 / 3.6
 
 
@@ -147,6 +149,30 @@ def _sliding_policy(env: KartTrackEnv, rng: np.random.Generator, steps: int) -> 
     return policy
 
 
+def _limit_policy(env: KartTrackEnv, rng: np.random.Generator) -> Any:
+    """Circles held at a drawn share of the grip limit at a drawn speed (open area): every 5 s a
+    new target speed (9-16 m/s), grip usage ``k`` (0.6-1.1 of mu g) and side; the steering
+    integrates the usage error ``k - |v_x r| / (mu g)``, so the car sits near the limit (or,
+    for k > 1, slides at it) where the MPC drives and the other manoeuvres rarely go."""
+    grip = env.friction.base_mu * env.params.gravity
+    period = round(5.0 / env.dt)
+    target = {"speed": 10.0, "usage": 0.8, "side": 1.0}
+    steer = 0.0
+
+    def policy(obs: np.ndarray, info: dict[str, Any], step: int) -> np.ndarray:
+        nonlocal steer
+        if step % period == 0:
+            target["speed"] = float(rng.uniform(9.0, 16.0))
+            target["usage"] = float(rng.uniform(0.6, 1.1))
+            target["side"] = float(rng.choice([-1.0, 1.0]))
+        side = target["side"]
+        usage = side * obs[0] * obs[2] / grip
+        steer = float(np.clip(steer + side * 0.6 * (target["usage"] - usage), -6.0, 6.0))
+        return np.array([steer, target["speed"]])
+
+    return policy
+
+
 def collect(
     *,
     mu_values: Sequence[float] = TRAINING_MU,
@@ -176,6 +202,9 @@ def collect(
         if name == "sliding":
             env = KartTrackEnv("uniform", mu=mu, open_area=True, params=params)
             policy = _sliding_policy(env, rng, steps)
+        elif name == "limit":
+            env = KartTrackEnv("uniform", mu=mu, open_area=True, params=params)
+            policy = _limit_policy(env, rng)
         else:
             env = KartTrackEnv("uniform", mu=mu, direction=direction, params=params)
             if name == "zigzag":
