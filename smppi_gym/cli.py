@@ -362,9 +362,9 @@ def _add_dagger(sub: Any) -> None:
         help="closed-loop data aggregation for the vehicle model (MPC runs at training frictions)",
         description=(
             "Train on collect-data's manoeuvres, then in rounds: run the MPC on the current model "
-            "round KartTrack at random per-corner training frictions, add the plant's transitions, "
-            "retrain; stop when SMPPI laps the tuning scenario without a reset. The validation "
-            "friction is never driven. Seeded."
+            "round the kart track at random per-corner training frictions, add the plant's "
+            "transitions, retrain; stop when SMPPI laps the tuning scenario without a reset. "
+            "The validation friction is never driven. Seeded."
         ),
     )
     g.add_argument("--data", default="data", help="folder written by collect-data")
@@ -401,7 +401,7 @@ def _add_model_errors(sub: Any) -> None:
         help="one- and 10-step errors of vehicle models, along MPC trajectories too",
         description=(
             "Errors of each model on the test split, smooth validation driving and the plant's "
-            "trajectories of the MPC planning through each model on the appendix friction."
+            "trajectories of the MPC planning through each model at uniform mu = 0.75."
         ),
     )
     e.add_argument("--model", nargs="+", required=True, help="NAME=PATH of each weights file")

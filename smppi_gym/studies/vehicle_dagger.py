@@ -337,9 +337,10 @@ def _save(
     save_model(net, path, meta)
 
 
-HELD_OUT_MPC_FRICTION: dict[str, Any] = {"scenario": "appendix"}
-"""Where the report's "MPC near the limit" trajectories are driven: the appendix friction,
-used neither for training nor for the stopping rule."""
+HELD_OUT_MPC_FRICTION: dict[str, Any] = {"scenario": "uniform", "mu": 0.75}
+"""Where the report's "MPC near the limit" trajectories are driven: uniform mu = 0.75, used
+neither for training (the closed-loop runs draw per-corner profiles) nor for the stopping rule
+(the appendix profile) nor for the final report (the validation profile)."""
 
 
 def model_error_report(
@@ -356,8 +357,9 @@ def model_error_report(
 ) -> str:
     """The "model error along MPC trajectories" table: every variant (name -> weights file) on
     (i) the test split, (ii) smooth validation driving and (iii) the plant's trajectories of
-    ``agents`` planning through *each* variant for one lap under ``friction`` (default the
-    appendix profile), pooled, all states and those at ``min_grip`` grip usage or above.
+    ``agents`` planning through *each* variant for one lap under ``friction`` (default
+    :data:`HELD_OUT_MPC_FRICTION`), pooled: all states, and those at ``min_grip`` grip usage
+    or above.
     Writes ``OUT/mpc_runs.npz``, ``OUT/model_errors.{md,json}``; returns the table."""
     from smppi_gym.models.vehicle_mlp import load_model
     from smppi_gym.models.vehicle_training import (

@@ -12,8 +12,12 @@ For each road friction mu in {0.4, 0.5, ..., 1.0}, five manoeuvres of 2 minutes 
   left and right, then rapidly changing random commands drawn like MPPI's samples
   (Gaussian with Sigma = diag(4.0, 3.0) around a slowly wandering mean, redrawn every step).
 
-35 manoeuvres, 70 minutes, as in the paper. When the env puts the car back at the start after it
-left the track, the trajectory is cut there, so no transition spans a reset.
+35 manoeuvres, 70 minutes, as in the paper. Not in the paper, added by ``collect-data --limit``
+(:data:`LIMIT_MANOEUVRE`): circles on the open area held near the grip limit at 9-16 m/s, where
+the MPC drives and the paper's manoeuvres rarely go (the default model's data).
+
+When the env puts the car back at the start after it left the track, the trajectory is cut
+there, so no transition spans a reset.
 
 The validation set drives the track under the ``validation`` friction, whose corner values are not
 in the training data: the friction-aware reference driver at 35 and 40 km/h in both directions.
