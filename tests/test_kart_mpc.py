@@ -115,10 +115,12 @@ def test_cost_table_reaches_the_cost_and_history_restarts_after_an_off_track_res
     for _ in range(3):
         obs, _, _, _, info = env.step(agent.act(obs, info))
     task = agent.task
-    assert isinstance(task, KartHistoryTask) and len(task._pairs) == task.history == 2
+    # the task keeps the shipped model's h pairs at most (h of the default weights)
+    assert isinstance(task, KartHistoryTask) and len(task._pairs) == min(3, task.history)
     state = task.state_from(obs, dict(info, off_track=True))  # put back at the start
     assert task._pairs == []
-    np.testing.assert_allclose(state[6:], [*obs[:3], 0.0, obs[0]])  # filler: the current state
+    filler = [*obs[:3], 0.0, obs[0]]  # the current state, held
+    np.testing.assert_allclose(state[6:], filler * (task.history - 1))
 
 
 def _drive_kart_agent(name, steps):
