@@ -12,8 +12,12 @@ For each road friction mu in {0.4, 0.5, ..., 1.0}, five manoeuvres of 2 minutes 
   left and right, then rapidly changing random commands drawn like MPPI's samples
   (Gaussian with Sigma = diag(4.0, 3.0) around a slowly wandering mean, redrawn every step).
 
-35 manoeuvres, 70 minutes, as in the paper. When the env puts the car back at the start after it
-left the track, the trajectory is cut there, so no transition spans a reset.
+35 manoeuvres, 70 minutes, as in the paper. Not in the paper, added by ``collect-data --limit``
+(:data:`LIMIT_MANOEUVRE`): circles on the open area held near the grip limit at 9-16 m/s, where
+the MPC drives and the paper's manoeuvres rarely go (the default model's data).
+
+When the env puts the car back at the start after it left the track, the trajectory is cut
+there, so no transition spans a reset.
 
 The validation set drives the track under the ``validation`` friction, whose corner values are not
 in the training data: the friction-aware reference driver at 35 and 40 km/h in both directions.
@@ -42,33 +46,57 @@ MANOEUVRES = (
     ("highspeed", "cw"),
     ("sliding", "open"),
 )
+LIMIT_MANOEUVRE = ("limit", "open")
+"""Not in the paper: circles held near the grip limit at 9-16 m/s (``collect-data --limit``)."""
 KMH = 1 / 3.6
 
 
-def _drive(
-    env: KartTrackEnv, policy: Any, steps: int, meta: dict[str, Any], seed: int
+def drive(
+    env: KartTrackEnv,
+    policy: Any,
+    steps: int,
+    meta: dict[str, Any],
+    seed: int,
+    *,
+    until_done: bool = False,
 ) -> Iterator[Segment]:
-    """Run ``policy(obs, info, step) -> action`` for ``steps`` steps, cutting at every reset."""
+    """Run ``policy(obs, info, step) -> action`` for ``steps`` steps, cutting at every reset.
+
+    Each segment's ``meta["mu_trace"]`` holds the road friction under the car at each state
+    (``N + 1`` values), so grip usage ``|a_y| / (mu g)`` can be computed on any friction
+    profile. ``until_done``: stop when the episode ends (its laps done) instead of starting
+    another, so ``env.episode_summary()`` still describes the run.
+    """
     obs, info = env.reset(seed=seed)
     actions: list[np.ndarray] = []
     states, poses = [obs[:3].astype(np.float64)], [obs[3:6].astype(np.float64)]
+    mus = [float(info["mu"])]
+
+    def segment() -> Segment:
+        seg_meta = dict(meta, mu_trace=[round(m, 4) for m in mus])
+        return Segment(np.array(states), np.array(actions), np.array(poses), seg_meta)
+
     for step in range(steps):
         action = np.asarray(policy(obs, info, step), dtype=np.float64)
         action = np.clip(action, env.params.action_low, env.params.action_high)
         obs, _, terminated, truncated, info = env.step(action)
         if info["off_track"] or terminated or truncated:
             if actions:
-                yield Segment(np.array(states), np.array(actions), np.array(poses), dict(meta))
+                yield segment()
+            if until_done and (terminated or truncated):
+                return
             if terminated or truncated:
                 obs, info = env.reset()
             actions = []
             states, poses = [obs[:3].astype(np.float64)], [obs[3:6].astype(np.float64)]
+            mus = [float(info["mu"])]
             continue
         actions.append(action)
         states.append(obs[:3].astype(np.float64))
         poses.append(obs[3:6].astype(np.float64))
+        mus.append(float(info["mu"]))
     if actions:
-        yield Segment(np.array(states), np.array(actions), np.array(poses), dict(meta))
+        yield segment()
 
 
 def _zigzag_policy(env: KartTrackEnv, rng: np.random.Generator) -> Any:
@@ -125,6 +153,30 @@ def _sliding_policy(env: KartTrackEnv, rng: np.random.Generator, steps: int) -> 
     return policy
 
 
+def _limit_policy(env: KartTrackEnv, rng: np.random.Generator) -> Any:
+    """Circles held at a drawn share of the grip limit at a drawn speed (open area): every 5 s a
+    new target speed (9-16 m/s), grip usage ``k`` (0.6-1.1 of mu g) and side; the steering
+    integrates the usage error ``k - |v_x r| / (mu g)``, so the car sits near the limit (or,
+    for k > 1, slides at it) where the MPC drives and the other manoeuvres rarely go."""
+    grip = env.friction.base_mu * env.params.gravity
+    period = round(5.0 / env.dt)
+    target = {"speed": 10.0, "usage": 0.8, "side": 1.0}
+    steer = 0.0
+
+    def policy(obs: np.ndarray, info: dict[str, Any], step: int) -> np.ndarray:
+        nonlocal steer
+        if step % period == 0:
+            target["speed"] = float(rng.uniform(9.0, 16.0))
+            target["usage"] = float(rng.uniform(0.6, 1.1))
+            target["side"] = float(rng.choice([-1.0, 1.0]))
+        side = target["side"]
+        usage = side * obs[0] * obs[2] / grip
+        steer = float(np.clip(steer + side * 0.6 * (target["usage"] - usage), -6.0, 6.0))
+        return np.array([steer, target["speed"]])
+
+    return policy
+
+
 def collect(
     *,
     mu_values: Sequence[float] = TRAINING_MU,
@@ -154,6 +206,9 @@ def collect(
         if name == "sliding":
             env = KartTrackEnv("uniform", mu=mu, open_area=True, params=params)
             policy = _sliding_policy(env, rng, steps)
+        elif name == "limit":
+            env = KartTrackEnv("uniform", mu=mu, open_area=True, params=params)
+            policy = _limit_policy(env, rng)
         else:
             env = KartTrackEnv("uniform", mu=mu, direction=direction, params=params)
             if name == "zigzag":
@@ -161,7 +216,7 @@ def collect(
             else:
                 policy = _highspeed_policy(env, rng, aware=highspeed == "aware")
         meta = {"mu": mu, "manoeuvre": name, "direction": direction, "seed": job_seed}
-        segments += list(_drive(env, policy, steps, meta, job_seed))
+        segments += list(drive(env, policy, steps, meta, job_seed))
     return segments
 
 
@@ -184,7 +239,7 @@ def collect_validation(
             "direction": direction,
             "seed": seed * 1000 + index,
         }
-        segments += list(_drive(env, _driver_policy(driver), steps, meta, seed * 1000 + index))
+        segments += list(drive(env, _driver_policy(driver), steps, meta, seed * 1000 + index))
     return segments
 
 
