@@ -38,7 +38,7 @@ from smppi_gym.agents.factory import make_mpc_agent
 from smppi_gym.agents.reference_driver import ReferenceDriver
 from smppi_gym.envs.kart.scenario import make_scenario
 from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
-from smppi_gym.models.vehicle_training import load_default_vehicle_model
+from smppi_gym.models.vehicle_training import load_default_vehicle_model, load_vehicle_variant
 from smppi_gym.presets import load_agent_preset
 
 KART_ID = "smppi_gym/KartTrack-v0"
@@ -57,9 +57,9 @@ def sgemm_rate(size: int = 2048, repeats: int = 5) -> float:
     return 2.0 * size**3 / statistics.median(times)
 
 
-def network_flops(samples: int) -> dict[str, float]:
+def network_flops(samples: int, weights: str | None) -> dict[str, float]:
     """FLOPs of the learned model over ``samples`` x T: as run (folded) and as written."""
-    net, _ = load_default_vehicle_model()
+    net, _ = load_default_vehicle_model() if weights is None else load_vehicle_variant(weights)
     folded = LearnedVehicleModel(net).layers
     per_step_folded = sum(2 * w.shape[0] * w.shape[1] for w, _ in folded)
     linears = [m for m in net.net if isinstance(m, torch.nn.Linear)]
@@ -93,12 +93,14 @@ def observations(steps: int, warmup_steps: int, oracle: bool) -> list[tuple[np.n
     return seen
 
 
-def build(method: str, samples: int, oracle: bool) -> Any:
+def build(method: str, samples: int, oracle: bool, weights: str | None) -> Any:
     _, table = load_agent_preset(method, KART_ID)
     env_kwargs: dict[str, Any] = {"scenario": "validation"}
     if oracle:
         table = dict(table, model="oracle")
         env_kwargs["observation"] = "full"
+    elif weights is not None:
+        table = dict(table, model_options={"weights": f"vehicle_mlp_{weights}"})
     return make_mpc_agent(
         KART_ID,
         table,
@@ -113,6 +115,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, nargs="+", default=[1000, 10000])
     parser.add_argument("--methods", nargs="+", default=["mppi", "smppi"])
     parser.add_argument("--oracle", action="store_true", help="also time the oracle twin")
+    parser.add_argument(
+        "--weights", choices=["paper"], help="a shipped learned-model variant (default: default)"
+    )
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--out", type=Path)
@@ -121,7 +126,7 @@ def main() -> None:
     models = [False, True] if args.oracle else [False]
     obs = {m: observations(args.rounds + 2, 30, m) for m in models}
     agents = {
-        (method, oracle, k): build(method, k, oracle)
+        (method, oracle, k): build(method, k, oracle, args.weights)
         for method in args.methods
         for oracle in models
         for k in args.samples
@@ -140,14 +145,14 @@ def main() -> None:
     rate = sgemm_rate()
     rows = []
     for (method, oracle, k), ts in times.items():
-        flops = network_flops(k)
+        flops = network_flops(k, args.weights)
         act_ms = 1e3 * statistics.median(ts)
         floor_ms = 1e3 * flops["folded"] / rate
         paper_floor_ms = 1e3 * flops["paper"] / rate
         rows.append(
             {
                 "method": method,
-                "model": "oracle" if oracle else "learned",
+                "model": "oracle" if oracle else f"learned ({args.weights or 'default'})",
                 "num_samples": k,
                 "horizon": HORIZON,
                 "act_ms": act_ms,
