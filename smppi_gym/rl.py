@@ -213,7 +213,7 @@ def train(
     verbose: bool = True,
 ) -> TrainResult:
     """Train ``algo`` on ``env_id`` and write ``out`` (policy) and ``out`` with ``.json``."""
-    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     cfg = (
         training
@@ -223,74 +223,29 @@ def train(
     if cfg.timesteps <= 0:
         raise ValueError(f"training.timesteps must be positive, got {cfg.timesteps}")
     env_kwargs = dict(env_kwargs or {})
-    out = Path(out)
-    if out.suffix != ".pt":
-        out = out.with_suffix(".pt")
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    probe = gym.make(env_id, **env_kwargs)
-    env_obs_space, env_act_space = probe.observation_space, probe.action_space
-    probe.close()
-    for extra in (cfg.env_kwargs, cfg.eval_env_kwargs):
-        if extra:
-            _check_same_spaces(env_id, {**env_kwargs, **extra}, env_obs_space, env_act_space)
-    if not isinstance(env_act_space, spaces.Box):
-        raise ValueError(f"{env_id}: SB3 agents need a Box action space, got {env_act_space}")
+    out = Path(out) if Path(out).suffix == ".pt" else Path(out).with_suffix(".pt")
+    obs_space, act_space = _training_spaces(env_id, env_kwargs, cfg)
     vec = DummyVecEnv(
         [partial(make_training_env, env_id, env_kwargs, cfg, seed + i) for i in range(cfg.n_envs)]
     )
-    cls = algo_class(algo)
-    hp = _build_hyperparams(dict(hyperparams or {}), int(np.prod(env_act_space.shape)))
+    hp = _build_hyperparams(dict(hyperparams or {}), int(np.prod(act_space.shape)))
     policy_name = hp.pop("policy", "MlpPolicy")
-    model = cls(policy_name, vec, seed=seed, verbose=0, device="cpu", **hp)
-    agent = SB3Agent.from_model(model, env_action_space=env_act_space, name=f"{algo}")
-    history: list[dict[str, Any]] = []
+    model = algo_class(algo)(policy_name, vec, seed=seed, verbose=0, device="cpu", **hp)
+    agent = SB3Agent.from_model(model, env_action_space=act_space, name=f"{algo}")
     eval_kwargs = {**env_kwargs, **(cfg.eval_env_kwargs or {})}
-    best: dict[str, Any] = {"score": -np.inf, "state": None, "step": 0}
-
-    def evaluate_now(step: int) -> None:
-        ev = evaluate_agent(agent, env_id, eval_kwargs, cfg.eval_episodes, EVAL_SEED)
-        history.append({"timesteps": step, **{k: ev[k] for k in ("mean_reward", "std_reward")}})
-        if ev["mean_reward"] > best["score"]:
-            best.update(
-                score=ev["mean_reward"],
-                state=copy.deepcopy(model.policy.state_dict()),
-                step=step,
-            )
-        if verbose:
-            print(
-                f"eval @ {step:>7d} steps: return {ev['mean_reward']:9.1f} ± "
-                f"{ev['std_reward']:.1f} (best {best['score']:.1f} @ {best['step']})",
-                flush=True,
-            )
-
-    class _Eval(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.last = 0
-
-        def _on_step(self) -> bool:
-            if cfg.eval_freq > 0 and self.num_timesteps - self.last >= cfg.eval_freq:
-                self.last = self.num_timesteps
-                evaluate_now(self.num_timesteps)
-                model.policy.set_training_mode(True)
-            return True
-
+    selection = _Selection(agent, model, env_id, eval_kwargs, cfg, verbose)
     start = time.perf_counter()
-    model.learn(total_timesteps=cfg.timesteps, callback=_Eval(), progress_bar=progress)
+    model.learn(total_timesteps=cfg.timesteps, callback=selection.callback(), progress_bar=progress)
     wall = time.perf_counter() - start
-    evaluate_now(int(model.num_timesteps))
-    if cfg.keep_best and best["state"] is not None:
-        model.policy.load_state_dict(best["state"])
+    selection.evaluate(int(model.num_timesteps))
+    if cfg.keep_best and selection.best_state is not None:
+        model.policy.load_state_dict(selection.best_state)
     final = evaluate_agent(agent, env_id, eval_kwargs, cfg.final_eval_episodes, FINAL_EVAL_SEED)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     model.policy.save(str(tmp))
     os.replace(tmp, out)
-    import stable_baselines3
-
-    metadata: dict[str, Any] = {
+    metadata = {
         "format": METADATA_FORMAT,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
@@ -302,31 +257,105 @@ def train(
         "hyperparams": {k: v for k, v in (hyperparams or {}).items()},
         "training": asdict(cfg),
         "normalize_actions": cfg.normalize_actions,
-        "observation_space": space_summary(env_obs_space),
-        "action_space": space_summary(env_act_space),
+        "observation_space": space_summary(obs_space),
+        "action_space": space_summary(act_space),
         "eval": {
-            "mean_reward": final["mean_reward"],
-            "std_reward": final["std_reward"],
-            "returns": final["returns"],
-            "seeds": final["seeds"],
+            **{k: final[k] for k in ("mean_reward", "std_reward", "returns", "seeds")},
             "env_kwargs": eval_kwargs,
             "note": "env as registered, deterministic policy, seeds disjoint from selection",
         },
-        "selected_at_timesteps": best["step"] if cfg.keep_best else int(model.num_timesteps),
-        "eval_history": history,
+        "selected_at_timesteps": selection.best_step if cfg.keep_best else int(model.num_timesteps),
+        "eval_history": selection.history,
         "train_wall_time_s": wall,
-        "versions": {
-            "stable_baselines3": stable_baselines3.__version__,
-            "torch": torch.__version__,
-            "gymnasium": gym.__version__,
-        },
+        "versions": _versions(),
     }
     _write_metadata(out, metadata)
     vec.close()
-    loaded = SB3Agent.load(
-        out, observation_space=env_obs_space, action_space=env_act_space, name=algo
-    )
+    loaded = SB3Agent.load(out, observation_space=obs_space, action_space=act_space, name=algo)
     return TrainResult(policy_path=out, metadata=metadata, agent=loaded)
+
+
+def _training_spaces(
+    env_id: str, env_kwargs: dict[str, Any], cfg: TrainingConfig
+) -> tuple[gym.Space[Any], spaces.Box]:
+    """The spaces of the env the policy acts in; the training and evaluation kwargs must keep
+    them (``ValueError`` otherwise), and the action space must be a Box."""
+    probe = gym.make(env_id, **env_kwargs)
+    obs_space, act_space = probe.observation_space, probe.action_space
+    probe.close()
+    for extra in (cfg.env_kwargs, cfg.eval_env_kwargs):
+        if extra:
+            _check_same_spaces(env_id, {**env_kwargs, **extra}, obs_space, act_space)
+    if not isinstance(act_space, spaces.Box):
+        raise ValueError(f"{env_id}: SB3 agents need a Box action space, got {act_space}")
+    return obs_space, act_space
+
+
+class _Selection:
+    """Periodic evaluation during training, keeping the best policy's weights."""
+
+    def __init__(
+        self,
+        agent: SB3Agent,
+        model: Any,
+        env_id: str,
+        eval_kwargs: dict[str, Any],
+        cfg: TrainingConfig,
+        verbose: bool,
+    ) -> None:
+        self.agent, self.model, self.env_id, self.eval_kwargs = agent, model, env_id, eval_kwargs
+        self.cfg, self.verbose = cfg, verbose
+        self.history: list[dict[str, Any]] = []
+        self.best_score, self.best_state, self.best_step = -np.inf, None, 0
+
+    def evaluate(self, step: int) -> None:
+        ev = evaluate_agent(
+            self.agent, self.env_id, self.eval_kwargs, self.cfg.eval_episodes, EVAL_SEED
+        )
+        self.history.append(
+            {"timesteps": step, **{k: ev[k] for k in ("mean_reward", "std_reward")}}
+        )
+        if ev["mean_reward"] > self.best_score:
+            self.best_score, self.best_step = ev["mean_reward"], step
+            self.best_state = copy.deepcopy(self.model.policy.state_dict())
+        if self.verbose:
+            print(
+                f"eval @ {step:>7d} steps: return {ev['mean_reward']:9.1f} ± "
+                f"{ev['std_reward']:.1f} (best {self.best_score:.1f} @ {self.best_step})",
+                flush=True,
+            )
+
+    def callback(self) -> Any:
+        """An SB3 callback that evaluates every ``eval_freq`` steps."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        selection = self
+
+        class _Eval(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self.last = 0
+
+            def _on_step(self) -> bool:
+                freq = selection.cfg.eval_freq
+                if freq > 0 and self.num_timesteps - self.last >= freq:
+                    self.last = self.num_timesteps
+                    selection.evaluate(self.num_timesteps)
+                    selection.model.policy.set_training_mode(True)
+                return True
+
+        return _Eval()
+
+
+def _versions() -> dict[str, str]:
+    import stable_baselines3
+    import torch
+
+    return {
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gym.__version__,
+    }
 
 
 def _write_metadata(policy_path: Path, metadata: dict[str, Any]) -> None:
