@@ -161,7 +161,9 @@ def test_sigkill_of_a_ray_comparison_leaves_no_ray_process_after_a_minute(tmp_pa
 
 
 def test_ctrl_c_prints_one_line_and_keeps_the_finished_episodes(tmp_path):
-    proc = start_compare(tmp_path, 32, "--workers", "2")
+    # K = 1000 keeps each episode a few seconds long, so the run cannot finish between the
+    # first saved episode and the signal (at K = 32 it sometimes did on an idle machine).
+    proc = start_compare(tmp_path, 1000, "--workers", "2")
     folder = tmp_path / "out" / "episodes"
     wait_for(lambda: len(list(folder.glob("*.npz"))) >= 1, 180, "a finished episode", proc)
     tree = process_tree(proc.pid)
