@@ -22,7 +22,9 @@ def test_full_length_episodes_with_the_analytic_model_swing_up(tmp_path):
 @pytest.mark.slow
 def test_quick_study_produces_every_output(tmp_path):
     preset = load_env_preset("pendulum_swingup")
-    results = run_study(preset, tmp_path, methods=["mppi", "smppi"], seeds=[0], steps=500)
+    # 700 steps: success needs 300 upright steps, so a run must be up by step 400 (the untuned
+    # SMPPI of the preset takes ~230-290 steps since the wind-up fix, ~180 before it).
+    results = run_study(preset, tmp_path, methods=["mppi", "smppi"], seeds=[0], steps=700)
     assert len(results) == 14
     assert (tmp_path / "pendulum_costs_online_mlp.png").stat().st_size > 10_000
     assert any(r.success for r in results if r.method == "smppi")
