@@ -440,13 +440,16 @@ def _add_train_model(sub: Any) -> None:
     m.add_argument("--data", default="data", help="folder written by collect-data")
     m.add_argument("--out", default="runs/vehicle_model", help="output folder")
     m.add_argument("--history", nargs="+", type=int, default=[1, 2, 4, 8], help="values of h")
-    m.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
-    m.add_argument("--seed", type=int, default=0)
-    m.add_argument("--threads", type=int, default=1, help="torch threads")
-    m.add_argument(
-        "--ship", action="store_true", help="also overwrite the weights shipped in the package"
-    )
+    _add_model_training_flags(m, "also overwrite the weights shipped in the package")
     m.set_defaults(func=_train_model)
+
+
+def _add_model_training_flags(parser: Any, ship_help: str) -> None:
+    """The flags ``train-model`` and ``dagger`` share: epochs, seed, threads, ship."""
+    parser.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--ship", action="store_true", help=ship_help)
 
 
 def _add_dagger(sub: Any) -> None:
@@ -479,12 +482,7 @@ def _add_dagger(sub: Any) -> None:
         default='{"scenario": "appendix"}',
         help="env kwargs (JSON) of the tuning scenario of the stopping rule",
     )
-    g.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--threads", type=int, default=1, help="torch threads")
-    g.add_argument(
-        "--ship", action="store_true", help="also overwrite the default weights in the package"
-    )
+    _add_model_training_flags(g, "also overwrite the default weights in the package")
     g.set_defaults(func=_dagger)
 
 
