@@ -523,6 +523,12 @@ def test_a_fused_rollout_replaces_the_horizon_loop_and_excludes_compiling():
     for _ in range(3):
         a, b = fused.command(torch.zeros(1)), plain.command(torch.zeros(1))
         torch.testing.assert_close(a, b)
-    assert calls == [(64, 5, 1)] * 3
+    assert calls == [(64, 5, 1)] * 4  # the first command's shape check, then one per command
     with pytest.raises(ValueError, match="either rollout= or compile_rollout"):
         MPPI(dynamics, cost, cfg, rollout=rollout, compile_rollout=True)
+    # A fused rollout of the wrong shape is named on the first command, the plan untouched.
+    wrong = MPPI(dynamics, cost, cfg, rollout=lambda s, a: a.sum(dim=(1, 2))[:, None])
+    plan = wrong.U.clone()
+    with pytest.raises(ValueError, match=r"rollout must return shape \(K,\) = \(64,\)"):
+        wrong.command(torch.zeros(1))
+    torch.testing.assert_close(wrong.U, plan)

@@ -145,6 +145,7 @@ class _Sampler:
         self._callables_checked = False
         # State cost (K,) of action sequences (K, T, m) from a state (n,).
         self._rollout: Rollout
+        self._given_rollout = rollout is not None
         if rollout is not None:
             self._rollout = rollout
         elif compile_rollout:
@@ -167,8 +168,9 @@ class _Sampler:
         ``(m,)``, repeated K times, and name the one whose result has the wrong shape.
 
         A scalar cost would broadcast silently (every sample scores alike, so the controller
-        never steers) and a ``(K, 1)`` one would fail deep inside an einsum. Later commands skip
-        this: the shapes are static.
+        never steers) and a ``(K, 1)`` one would fail deep inside an einsum. A ``rollout=`` given
+        to the constructor is run once on the repeated action too. Later commands skip this: the
+        shapes are static.
         """
         if self._callables_checked:
             return
@@ -178,6 +180,9 @@ class _Sampler:
         _check_shape("running_cost", self.running_cost(x1, action.expand(k, self.m), 0), (k,))
         if self.terminal_cost is not None:
             _check_shape("terminal_cost", self.terminal_cost(x1), (k,))
+        if self._given_rollout:
+            plan = action.expand(k, self.T, self.m)
+            _check_shape("rollout", self._rollout(x0, plan), (k,))
         self._callables_checked = True
 
     def _sample_noise(self) -> torch.Tensor:

@@ -243,13 +243,6 @@ class LearnedVehicleModel:
                 z = z.relu_() if torch.is_inference_mode_enabled() else torch.relu(z)
         return z
 
-    def initial_state(self, pose_velocity: np.ndarray, past_pairs: np.ndarray) -> np.ndarray:
-        """Planning state from ``[X, Y, psi, v_x, v_y, r]`` and ``(h - 1, 5)`` past pairs."""
-        past = np.asarray(past_pairs, dtype=np.float64).reshape(self.history - 1, self.pair)
-        return np.concatenate(
-            [np.asarray(pose_velocity, dtype=np.float64).reshape(6), past.ravel()]
-        )
-
     def step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``(K, state_size), (K, 2) -> (K, state_size)``."""
         pose, vel = states[:, :3], states[:, 3:6]

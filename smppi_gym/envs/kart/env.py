@@ -148,7 +148,7 @@ from smppi_gym.envs.kart.geometry import HINT_WINDOW, TrackGeometry
 from smppi_gym.envs.kart.laps import EpisodeTiming, Traversal, summarize
 from smppi_gym.envs.kart.render import RENDER_BACKENDS, make_renderer, resolve_render_backend
 from smppi_gym.envs.kart.render_numpy import frame_extent, plot_trajectories
-from smppi_gym.envs.kart.scenario import KartScenario, scenario_argument
+from smppi_gym.envs.kart.scenario import KartScenario, ScenarioAttributes, scenario_argument
 from smppi_gym.envs.kart.spaces import (
     LOOKAHEAD,
     action_space,
@@ -156,7 +156,6 @@ from smppi_gym.envs.kart.spaces import (
     reset_request,
     start_state,
 )
-from smppi_gym.envs.kart.track import Course, FrictionProfile
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 __all__ = [  # the names other modules import from here (their homes are the modules above)
@@ -176,7 +175,7 @@ FloatArray = NDArray[np.float64]
 _ONE = np.ones(1, dtype=bool)
 
 
-class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
+class KartTrackEnv(ScenarioAttributes, gym.Env[np.ndarray, np.ndarray]):
     """The kart circuit env; see the module docstring for the tables and rules."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
@@ -232,23 +231,7 @@ class KartTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         self._renderer: Any = None
         self._new_episode()
 
-    # ---- the scenario and the car, for compatibility with code that reads them --------------
-
-    @property
-    def course(self) -> Course:
-        return self.scenario.course
-
-    @property
-    def friction(self) -> FrictionProfile:
-        return self.scenario.friction
-
-    @property
-    def params(self) -> VehicleParams:
-        return self.scenario.params
-
-    @property
-    def open_area(self) -> bool:
-        return self.scenario.open_area
+    # ---- the car and the episode, read from the core ---------------------------------------
 
     @property
     def state(self) -> FloatArray:

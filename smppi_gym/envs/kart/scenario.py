@@ -134,3 +134,26 @@ def scenario_argument(scenario: str | KartScenario, **world_kwargs: Any) -> Kart
             raise ValueError(f"scenario=KartScenario(...) already holds {given}; pass them in it")
         return scenario
     return make_scenario(scenario, **world_kwargs)
+
+
+class ScenarioAttributes:
+    """``course``, ``friction``, ``params`` and ``open_area`` read from ``self.scenario``: the
+    single and the vector env expose their world the same way."""
+
+    scenario: KartScenario
+
+    @property
+    def course(self) -> Course:
+        return self.scenario.course
+
+    @property
+    def friction(self) -> FrictionProfile:
+        return self.scenario.friction
+
+    @property
+    def params(self) -> VehicleParams:
+        return self.scenario.params
+
+    @property
+    def open_area(self) -> bool:
+        return self.scenario.open_area

@@ -74,7 +74,6 @@ class KartCost:
         self._fused = torch.device(device).type == "cpu"
         self._sdf, self._origin, self._resolution = cmap.sdf, cmap.origin, cmap.resolution
         self._open_area = cmap.open_area
-        self._out: torch.Tensor | None = None
 
     def __call__(self, states: torch.Tensor, actions: torch.Tensor, t: int) -> torch.Tensor:
         if not self._fused or states.requires_grad:

@@ -32,18 +32,17 @@ from gymnasium.vector.utils import batch_space
 
 from smppi_gym.envs.kart.checks import check_count, check_episode_options
 from smppi_gym.envs.kart.core import KartCore
-from smppi_gym.envs.kart.scenario import KartScenario, scenario_argument
+from smppi_gym.envs.kart.scenario import KartScenario, ScenarioAttributes, scenario_argument
 from smppi_gym.envs.kart.spaces import (
     RESET_OPTIONS,
     action_space,
     observation_space,
     reset_request,
 )
-from smppi_gym.envs.kart.track import Course, FrictionProfile
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 
-class KartTrackVectorEnv(VectorEnv):
+class KartTrackVectorEnv(ScenarioAttributes, VectorEnv):
     """N independent cars on the kart circuit; see the module docstring."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}  # noqa: RUF012
@@ -99,18 +98,6 @@ class KartTrackVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.observation_space = batch_space(self.single_observation_space, n)
         self._autoreset = np.zeros(n, dtype=bool)
-
-    @property
-    def course(self) -> Course:
-        return self.scenario.course
-
-    @property
-    def friction(self) -> FrictionProfile:
-        return self.scenario.friction
-
-    @property
-    def params(self) -> VehicleParams:
-        return self.scenario.params
 
     @property
     def states(self) -> np.ndarray:
