@@ -74,3 +74,27 @@ def test_cpu_kernel_equals_the_tensor_cost_on_and_off_the_track():
         torch.testing.assert_close(fused, tensor, rtol=1e-12, atol=1e-9)
     off_track = cost.cost_map.lookup(states[:, 0], states[:, 1])
     assert 0.1 < float(off_track.mean()) < 0.9  # the test covers both sides of the edge
+
+
+def test_track_margin_penalises_states_that_close_to_the_edge_in_both_paths():
+    """With a 1 m margin a state 3.5 m off the centre line (0.5 m inside the 4 m edge) pays the
+    track penalty and one 2.5 m off does not; without the margin neither does."""
+    track = make_track()
+    s = np.array([5.0, 5.0])  # on the start straight, heading +x: lateral is +y
+    x, y, _, _ = track.centerline(s)
+    states = torch.zeros(2, 6, dtype=torch.float64)
+    states[:, 0] = torch.as_tensor(x)
+    states[:, 1] = torch.as_tensor(y) + torch.tensor([3.5, 2.5], dtype=torch.float64)
+    states[:, 3] = 40 / 3.6
+    actions = torch.zeros(2, 2, dtype=torch.float64)
+    paper = KartCost(track, dtype=torch.float64)
+    margin = KartCost(track, KartCostWeights(track_margin=1.0), dtype=torch.float64)
+    assert paper(states, actions, 0).tolist() == pytest.approx([0.0, 0.0])
+    for values in (margin(states, actions, 0), margin.cost_tensor(states, 0)):
+        assert values.tolist() == pytest.approx([10000.0, 0.0])
+
+
+@pytest.mark.parametrize("value", [-0.5, float("nan"), 4.0])
+def test_track_margin_outside_the_half_width_is_refused(value):
+    with pytest.raises(ValueError, match="track_margin"):
+        KartCost(make_track(), KartCostWeights(track_margin=value))

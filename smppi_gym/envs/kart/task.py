@@ -37,6 +37,11 @@ class KartCostWeights:
         slip_limit: |sigma| above which a sample is rejected (rad).
         slip_penalty: the 10000 of Slip.
         min_speed: floor of |v_x| inside atan, so a standing car has a finite slip angle (m/s).
+        track_margin: how far inside the edge Track already counts a state as off (m). 0 is the
+            paper's form (M = 1 beyond the edge only). The binary term is indifferent between
+            the centre line and the edge, so plans through an imperfect model ride the edge
+            and any model error takes the car off; a margin keeps the plans that far inside.
+            A departure from the paper, named in every preset that sets it.
     """
 
     v_ref: float = 40.0 / 3.6
@@ -48,6 +53,11 @@ class KartCostWeights:
     slip_limit: float = 0.2
     slip_penalty: float = 10000.0
     min_speed: float = 0.5
+    track_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.track_margin) and self.track_margin >= 0.0):
+            raise ValueError(f"track_margin must be a distance >= 0 m, got {self.track_margin}")
 
 
 class KartCost:
@@ -68,6 +78,12 @@ class KartCost:
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
     ) -> None:
+        half_width = getattr(course, "half_width", math.inf)
+        if weights.track_margin >= half_width:
+            raise ValueError(
+                f"track_margin must be less than the track's half width ({half_width} m), "
+                f"got {weights.track_margin}"
+            )
         self.weights = weights
         cmap = course.cost_map()
         self.cost_map = cmap.to_torch(device=device, dtype=dtype)
@@ -88,6 +104,7 @@ class KartCost:
             *self._origin,
             self._resolution,
             self._open_area,
+            w.track_margin,
             w.v_ref,
             w.speed,
             w.slip,
@@ -101,7 +118,8 @@ class KartCost:
         """The cost in tensor ops (any device; the CPU's compiled pass computes the same)."""
         w = self.weights
         x, y, v_x, v_y = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
-        track = (w.track_discount**t * w.track_penalty) * self.cost_map.lookup(x, y)
+        off = self.cost_map.signed_distance(x, y) > -w.track_margin
+        track = (w.track_discount**t * w.track_penalty) * off.to(states.dtype)
         speed = (v_x - w.v_ref) ** 2
         sigma = -torch.atan(v_y / v_x.abs().clamp_min(w.min_speed))
         slip = sigma**2 + w.slip_penalty * (sigma.abs() > w.slip_limit).to(states.dtype)
@@ -118,6 +136,7 @@ def _kart_cost_into(
     y0: float,
     resolution: float,
     open_area: bool,
+    margin: float,
     v_ref: float,
     speed_weight: float,
     slip_weight: float,
@@ -131,7 +150,7 @@ def _kart_cost_into(
         x, y, v_x, v_y = states[k, 0], states[k, 1], states[k, 3], states[k, 4]
         off = False
         if not open_area:
-            off = signed_distance_at(x, y, sdf, x0, y0, resolution) > 0.0
+            off = signed_distance_at(x, y, sdf, x0, y0, resolution) > -margin
         sigma = -math.atan(v_y / max(abs(v_x), min_speed))
         slip = sigma * sigma + (slip_penalty if abs(sigma) > slip_limit else 0.0)
         speed = (v_x - v_ref) * (v_x - v_ref)
