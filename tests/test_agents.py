@@ -114,3 +114,41 @@ def test_evaluation_records_shapes_and_plans():
 
 def test_mpc_agent_is_an_mpcagent():
     assert isinstance(small_agent("mppi"), MPCAgent)
+
+
+def _reference_train(trainer: OnlineTrainer) -> None:
+    """The authors' retrain as first written: features inside every forward, torch's
+    per-parameter Adam; the reference the faster :meth:`OnlineTrainer.train` must reproduce."""
+    cfg = trainer.config
+    data = torch.as_tensor(np.stack(trainer.inputs), dtype=torch.float32)
+    targets = torch.as_tensor(np.stack(trainer.targets), dtype=torch.float32)
+    optimizer = torch.optim.Adam(trainer.model.parameters(), lr=cfg.learning_rate)
+    for _ in range(cfg.epochs):
+        order = torch.randperm(len(data), generator=trainer.generator)
+        for start in range(0, len(data), cfg.batch_size):
+            idx = order[start : start + cfg.batch_size]
+            pred = trainer.model(data[idx, :2], data[idx, 2:])
+            loss = torch.mean((pred - targets[idx]) ** 2)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_fast_retrain_matches_the_reference_loop(fused):
+    def trained(reference: bool) -> torch.Tensor:
+        cfg = OnlineTrainingConfig(retrain_every=1000, epochs=4, batch_size=16, fused_adam=fused)
+        t = OnlineTrainer(cfg)
+        rng = np.random.default_rng(1)
+        for _ in range(70):  # 70 = 4 full batches and a partial one
+            s = rng.normal(size=2)
+            t.add(s, rng.uniform(-2, 2, size=1), s + 0.05 * rng.normal(size=2))
+        _reference_train(t) if reference else t.train()
+        return torch.cat([p.detach().flatten() for p in t.model.parameters()])
+
+    fast, ref = trained(False), trained(True)
+    if fused:  # one fused kernel: the same update up to float rounding
+        torch.testing.assert_close(fast, ref, rtol=1e-4, atol=1e-6)
+        assert not torch.equal(fast, ref)
+    else:  # the default loop is bit for bit the reference
+        assert torch.equal(fast, ref)

@@ -27,6 +27,10 @@ class OnlineTrainingConfig:
         batch_size: mini-batch size.
         learning_rate: Adam step size.
         seed: seeds the initial weights and the mini-batch order.
+        fused_adam: torch's fused Adam kernel (one kernel for all parameters, about a third
+            of a retrain's time on CPU) instead of its per-parameter loop. The two differ only
+            in float rounding, but a closed loop can amplify that, so ``False`` reproduces the
+            runs made before this option existed bit for bit.
     """
 
     hidden: int = 32
@@ -35,6 +39,7 @@ class OnlineTrainingConfig:
     batch_size: int = 50
     learning_rate: float = 1e-3
     seed: int = 0
+    fused_adam: bool = True
 
 
 class PendulumMLP(nn.Module):
@@ -104,28 +109,35 @@ class OnlineTrainer:
         return False
 
     def train(self) -> float:
-        """Run the configured epochs on all data so far; returns the last epoch's mean loss."""
+        """Run the configured epochs on all data so far; returns the last epoch's mean loss.
+
+        The features are computed once for all data (a mini-batch indexes them: elementwise,
+        so bit for bit what :meth:`PendulumMLP.forward` computes) and the loss is read back only
+        in the last epoch; both save per-step dispatch, which dominates these tiny batches."""
         cfg = self.config
         data = torch.as_tensor(np.stack(self.inputs), dtype=self.dtype)
         targets = torch.as_tensor(np.stack(self.targets), dtype=self.dtype)
-        states, actions = data[:, :2], data[:, 2:]
-        optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.learning_rate)
+        features = PendulumMLP.features(data[:, :2], data[:, 2:])
+        net = self.model.net
+        optimizer = torch.optim.Adam(
+            net.parameters(), lr=cfg.learning_rate, fused=cfg.fused_adam or None
+        )
         n = data.shape[0]
-        loss_value = float("nan")
-        for _ in range(cfg.epochs):
+        total = 0.0
+        for epoch in range(cfg.epochs):
             order = torch.randperm(n, generator=self.generator)
-            total = 0.0
+            last = epoch == cfg.epochs - 1
             for start in range(0, n, cfg.batch_size):
                 idx = order[start : start + cfg.batch_size]
-                loss = torch.mean((self.model(states[idx], actions[idx]) - targets[idx]) ** 2)
+                loss = torch.mean((net(features[idx]) - targets[idx]) ** 2)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
-                total += loss.item() * len(idx)
-            loss_value = total / n
+                if last:
+                    total += loss.item() * len(idx)
         self.steps_since_train = 0
         self.num_trainings += 1
-        return loss_value
+        return total / n
 
     def step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.model.step(states, actions)
