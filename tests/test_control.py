@@ -532,3 +532,48 @@ def test_a_fused_rollout_replaces_the_horizon_loop_and_excludes_compiling():
     with pytest.raises(ValueError, match=r"rollout must return shape \(K,\) = \(64,\)"):
         wrong.command(torch.zeros(1))
     torch.testing.assert_close(wrong.U, plan)
+
+
+def test_smppi_explore_preset_differs_from_smppi_only_in_the_early_zero_mean_share():
+    from smppi_gym.presets import load_agent_preset
+
+    for env_id in ("smppi_gym/PendulumSwingUp-v0", "smppi_gym/KartTrack-v0"):
+        base = load_agent_preset("smppi", env_id)[1]
+        explore = load_agent_preset("smppi_explore", env_id)[1]
+        extra = {"explore_steps", "explore_zero_mean_fraction"}
+        assert {k: v for k, v in explore["config"].items() if k not in extra} == base["config"]
+        assert explore["config"]["explore_steps"] > 0
+        assert (
+            explore["config"]["explore_zero_mean_fraction"] > base["config"]["zero_mean_fraction"]
+        )
+        assert {k: v for k, v in explore.items() if k not in ("config", "label")} == {
+            k: v for k, v in base.items() if k not in ("config", "label")
+        }
+
+
+def test_smppi_explores_with_the_larger_zero_mean_share_for_the_first_steps_only():
+    # Fed the same states, the explorer matches an SMPPI whose zero-mean share is the explore
+    # share for its first explore_steps commands (again after a reset), then leaves it.
+    explorer = pendulum_smppi(
+        zero_mean_fraction=0.01, explore_steps=3, explore_zero_mean_fraction=0.5
+    )
+    wide = pendulum_smppi(zero_mean_fraction=0.5)
+    states = [torch.tensor([np.pi - 0.1 * i, 0.2 * i]) for i in range(5)]
+    for _ in range(2):
+        explorer.reset(7)
+        wide.reset(7)
+        a = [explorer.command(x) for x in states]
+        b = [wide.command(x) for x in states]
+        assert all(torch.equal(p, q) for p, q in zip(a[:3], b[:3], strict=True))
+        assert not torch.equal(a[3], b[3])
+    plain = pendulum_smppi(zero_mean_fraction=0.01)
+    with pytest.raises(ValueError, match="explore_zero_mean_fraction"):
+        SMPPIConfig(explore_zero_mean_fraction=1.0)
+    with pytest.raises(ValueError, match="explore_steps"):
+        SMPPIConfig(explore_steps=-1)
+    unexplored = pendulum_smppi(
+        zero_mean_fraction=0.01, explore_steps=0, explore_zero_mean_fraction=0.5
+    )
+    plain.reset(7)
+    unexplored.reset(7)
+    assert all(torch.equal(plain.command(x), unexplored.command(x)) for x in states)

@@ -147,6 +147,10 @@ class SMPPIConfig:
             ``|a_t - a_{t-1}| <= derivative bound * dt`` (the clip only shortens a step, if
             the derivative bounds contain 0).
         zero_mean_fraction: share of samples with derivative noise around zero.
+        explore_steps, explore_zero_mean_fraction: beyond the paper (the ``smppi_explore``
+            preset): for the first ``explore_steps`` applied commands after a reset the
+            zero-mean share is ``explore_zero_mean_fraction`` instead, so that an online
+            model sees varied torques while its data are few; ``0`` steps is the paper's SMPPI.
         initial_action: the action the nominal A starts from on reset (defaults to 0, clipped to
             the bounds).
     """
@@ -165,11 +169,22 @@ class SMPPIConfig:
     include_last_action: bool = False
     integration: Integration = "offset"
     zero_mean_fraction: float = 0.0
+    explore_steps: int = 0
+    explore_zero_mean_fraction: float = 0.0
     initial_action: float | tuple[float, ...] | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
         _check_common(self)
+        if not (isinstance(self.explore_steps, int) and self.explore_steps >= 0):
+            raise ValueError(
+                f"explore_steps must be a non-negative integer, got {self.explore_steps!r}"
+            )
+        if not 0.0 <= self.explore_zero_mean_fraction < 1.0:
+            raise ValueError(
+                "explore_zero_mean_fraction must be in [0, 1), "
+                f"got {self.explore_zero_mean_fraction!r}"
+            )
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
         if self.integration not in ("offset", "cumulative"):

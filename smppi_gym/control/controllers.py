@@ -195,14 +195,17 @@ class _Sampler:
             return z.mul_(self.noise_std)
         return z.copy_(z @ self.noise_chol_t)
 
-    def _sample(self, mean: torch.Tensor, centre: torch.Tensor, box: Box) -> torch.Tensor:
-        """Samples ``(K, T, m)`` around ``mean`` ``(T, m)`` (the last ``num_zero_mean`` around
-        ``centre`` ``(m,)``), clamped to ``box``, in the reused buffer (valid until the next
-        call)."""
+    def _sample(
+        self, mean: torch.Tensor, centre: torch.Tensor, box: Box, num_zero_mean: int | None = None
+    ) -> torch.Tensor:
+        """Samples ``(K, T, m)`` around ``mean`` ``(T, m)`` (the last ``num_zero_mean``, by
+        default the config's share, around ``centre`` ``(m,)``), clamped to ``box``, in the
+        reused buffer (valid until the next call)."""
         samples = self._sample_noise()
-        split = self.K - self.num_zero_mean
+        zero_mean = self.num_zero_mean if num_zero_mean is None else num_zero_mean
+        split = self.K - zero_mean
         samples[:split].add_(mean)
-        if self.num_zero_mean:
+        if zero_mean:
             samples[split:].add_(centre)
         return box.clamp_(samples)
 
@@ -437,6 +440,7 @@ class SMPPI(_Sampler):
             self.action_high,
         )
         self.omega = self._weight_matrix(cfg.omega, "omega")
+        self.num_zero_mean_explore = round(cfg.explore_zero_mean_fraction * self.K)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -447,6 +451,7 @@ class SMPPI(_Sampler):
         self.A = self.initial_action.expand(self.T, self.m).clone()
         self.last_action = None
         self.diagnostics = None
+        self.commands_applied = 0
 
     @torch.inference_mode()
     def command(self, state: torch.Tensor | np.ndarray, *, shift: bool = True) -> torch.Tensor:
@@ -455,7 +460,9 @@ class SMPPI(_Sampler):
         x0 = self._validate_state(state)
         self._check_callables(x0, self.A[0])
         start = self.initial_action if self.last_action is None else self.last_action
-        derivs = self._sample(self.U, self.zero_derivative, self.derivative_box)
+        exploring = self.commands_applied < self.config.explore_steps
+        zero_mean = self.num_zero_mean_explore if exploring else None
+        derivs = self._sample(self.U, self.zero_derivative, self.derivative_box, zero_mean)
         actions, eps = self.integration.samples(derivs, self.U, self.A, start)
         costs = (
             self._rollout(x0, actions)
@@ -470,6 +477,7 @@ class SMPPI(_Sampler):
         action = self.A[0].clone()
         nominal_u, nominal_a = self.U.clone(), self.A.clone()
         if shift:
+            self.commands_applied += 1
             self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])), dim=0)
             # The new last plan step holds the last action: a zero derivative from there.
             self.A = torch.cat((self.A[1:], self.A[-1:]), dim=0)
