@@ -21,6 +21,7 @@ QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control
 def _pendulum_study(args: argparse.Namespace) -> int:
     from smppi_gym.presets import load_env_preset
     from smppi_gym.studies import pendulum as study
+    from smppi_gym.studies import pendulum_failures, pendulum_tuning
 
     preset = load_env_preset(args.env_preset)
     if args.tuning_seeds:
@@ -35,7 +36,7 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         methods = list(args.methods or QUICK_METHODS)
         seeds, steps, models = [0], args.steps or 500, ["online_mlp"]
     else:
-        methods = list(args.methods or (study.REQUIRED_METHODS + study.EXTRA_METHODS))
+        methods = list(args.methods or study.DEFAULT_METHODS)
         seeds = args.seeds or list(preset.seeds)
         steps, models = args.steps, args.models
     start = time.perf_counter()
@@ -44,9 +45,12 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         print((out / "table.md").read_text())
         return 0
     if args.tune:
-        study.tune(preset, methods, out, args.workers, steps)
+        # --quick is for smoke runs: any number of tuning seeds.
+        min_seeds = 1 if args.quick else pendulum_tuning.MIN_TUNING_SEEDS
+        overrides = pendulum_tuning.tune(
+            preset, methods, out, args.workers, steps, min_seeds=min_seeds
+        )
         print((out / "tuning.json").read_text())
-        return 0
     study.run_study(
         preset,
         out,
@@ -58,9 +62,12 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         overrides=overrides,
     )
     print((out / "table.md").read_text())
+    if args.failures:
+        pendulum_failures.analyse(out, args.workers)
+        print((out / "failures.md").read_text())
     print(
-        f"wrote {out}/episodes.csv, table.md, costs.npz and figures "
-        f"in {time.perf_counter() - start:.0f} s"
+        f"wrote {out}/episodes.csv, table.md, costs.npz and figures in "
+        f"{time.perf_counter() - start:.0f} s"
     )
     return 0
 
@@ -312,9 +319,21 @@ def _add_pendulum_study(sub: Any) -> None:
     )
     p.add_argument("--out", default="runs/pendulum_study", help="output folder")
     p.add_argument(
-        "--quick", action="store_true", help="5 methods, 7 velocities, 1 seed, 500 steps"
+        "--quick",
+        action="store_true",
+        help="5 methods, 1 seed, 500 steps (with --tune: any number of tuning seeds)",
     )
-    p.add_argument("--tune", action="store_true", help="run the tuning grid on the tuning seeds")
+    p.add_argument(
+        "--tune",
+        action="store_true",
+        help="first run the tuning protocol (v2, studies/pendulum_tuning.py) on the tuning "
+        "seeds, then the study with each method's chosen setting",
+    )
+    p.add_argument(
+        "--failures",
+        action="store_true",
+        help="then classify every failing run and replay it (analytic model; exploratory data)",
+    )
     p.add_argument("--tuning-seeds", nargs="+", type=int, help="override the preset's tuning seeds")
     p.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
     p.add_argument(

@@ -31,6 +31,12 @@ class OnlineTrainingConfig:
             of a retrain's time on CPU) instead of its per-parameter loop. The two differ only
             in float rounding, but a closed loop can amplify that, so ``False`` reproduces the
             runs made before this option existed bit for bit.
+        exploration_transitions: beyond the authors' protocol, for replays: the model starts
+            each episode fitted (``epochs`` passes) on this many exploratory transitions (the
+            suite draws them; uniform states and torques), not from a random network.
+        learn_online: record and retrain on the episode's own transitions; ``False`` with
+            ``exploration_transitions`` = the episode length replaces the online data by an
+            equally long exploratory data set.
     """
 
     hidden: int = 32
@@ -40,6 +46,8 @@ class OnlineTrainingConfig:
     learning_rate: float = 1e-3
     seed: int = 0
     fused_adam: bool = True
+    exploration_transitions: int = 0
+    learn_online: bool = True
 
 
 class PendulumMLP(nn.Module):
@@ -81,32 +89,46 @@ class OnlineTrainer:
         self,
         config: OnlineTrainingConfig = OnlineTrainingConfig(),
         dtype: torch.dtype = torch.float32,
+        prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
+        """``prior``: ``(states (P, 2), actions (P, 1), next_states (P, 2))`` that every episode
+        starts from (fitted at each reset), e.g. an exploratory data set."""
         self.config = config
         self.dtype = dtype
+        self.prior = prior
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
-        """Start from a fresh random network and no data."""
+        """Start from a fresh random network and no data (or the prior data, fitted)."""
         self.generator = torch.Generator().manual_seed(self.config.seed if seed is None else seed)
         self.model = PendulumMLP(self.config.hidden, self.generator).to(self.dtype)
         self.inputs: list[np.ndarray] = []
         self.targets: list[np.ndarray] = []
         self.steps_since_train = 0
         self.num_trainings = 0
+        if self.prior is not None:
+            for transition in zip(*self.prior, strict=True):
+                self._record(*transition)
+            self.train()
 
     def add(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> bool:
-        """Record a transition; retrain when due. Returns whether a retrain happened."""
-        self.inputs.append(np.concatenate([state, action]).astype(np.float64))
-        delta = np.asarray(next_state, dtype=np.float64) - np.asarray(state, dtype=np.float64)
-        # theta comes from atan2 of the observation, so a step across +-pi would read as 2 pi.
-        delta[0] = (delta[0] + np.pi) % (2 * np.pi) - np.pi
-        self.targets.append(delta)
+        """Record a transition; retrain when due. Returns whether a retrain happened (never
+        with ``learn_online=False``: the model keeps what it was fitted on at reset)."""
+        if not self.config.learn_online:
+            return False
+        self._record(state, action, next_state)
         self.steps_since_train += 1
         if self.steps_since_train >= self.config.retrain_every:
             self.train()
             return True
         return False
+
+    def _record(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> None:
+        self.inputs.append(np.concatenate([state, action]).astype(np.float64))
+        delta = np.asarray(next_state, dtype=np.float64) - np.asarray(state, dtype=np.float64)
+        # theta comes from atan2 of the observation, so a step across +-pi would read as 2 pi.
+        delta[0] = (delta[0] + np.pi) % (2 * np.pi) - np.pi
+        self.targets.append(delta)
 
     def train(self) -> float:
         """Run the configured epochs on all data so far; returns the last epoch's mean loss.

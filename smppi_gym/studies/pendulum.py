@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import itertools
 import json
 import os
 from collections.abc import Sequence
@@ -23,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from smppi_gym.presets import EnvPreset, load_agent_preset
+from smppi_gym.presets import EnvPreset
 from smppi_gym.runner.backends import run_episodes
 from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import EpisodeResult
@@ -35,13 +34,9 @@ REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_cont
 EXTRA_METHODS = ("smppi_no_omega", "smppi_offset", "smppi_last_action")
 ITERATION_STEPS = 20
 
-# The fair tuning grid, the same for every method: a noise standard-deviation multiplier
-# (Sigma scales by its square) and the control-cost weight gamma (0.1, the authors'; 10 = lambda,
-# the paper's form). Six settings.
-TUNING_GRID: tuple[dict[str, float], ...] = tuple(
-    {"noise_scale": s, "control_cost_weight": g}
-    for s, g in itertools.product((0.5, 1.0, 2.0), (0.1, 10.0))
-)
+BEYOND_PAPER = ("smppi_explore",)
+"""Variants beyond the paper, each in its own row (the paper's rows stay as it defines them)."""
+DEFAULT_METHODS = REQUIRED_METHODS + EXTRA_METHODS + BEYOND_PAPER
 
 
 @dataclass(frozen=True)
@@ -65,16 +60,6 @@ class StudyRow:
 
 StudyEpisode = tuple[StudyRow, np.ndarray, np.ndarray]
 """A study row with the episode's per-step costs (N,) and applied torques (N,)."""
-
-
-def apply_grid_point(table: dict[str, Any], point: dict[str, float]) -> dict[str, Any]:
-    """Controller overrides for one tuning-grid point."""
-    config = table.get("config", {})
-    sigma = np.asarray(config.get("noise_sigma", 1.0), dtype=np.float64) * point["noise_scale"] ** 2
-    return {
-        "noise_sigma": sigma.tolist() if sigma.ndim else float(sigma),
-        "control_cost_weight": point["control_cost_weight"],
-    }
 
 
 def study_row(episode: EpisodeResult) -> StudyRow:
@@ -145,44 +130,6 @@ def run_specs(
     return [(study_row(ep), ep.costs, ep.actions[:, 0]) for ep in episodes]
 
 
-def tune(
-    preset: EnvPreset, methods: Sequence[str], out_dir: Path, workers: int, steps: int | None = None
-) -> dict[str, dict[str, Any]]:
-    """Pick each method's best grid point on the preset's tuning seeds (most successes, then the
-    lowest total cost). Writes ``tuning.csv`` and ``tuning.json``; returns the chosen overrides."""
-    if not preset.tuning_seeds:
-        raise ValueError(f"env preset {preset.name!r} has no tuning_seeds")
-    specs = []
-    for m in methods:
-        _, table = load_agent_preset(m, preset.env_id)
-        for k, point in enumerate(TUNING_GRID):
-            grid = {m: apply_grid_point(table, point)}
-            specs += make_specs(
-                preset, [m], ["online_mlp"], preset.tuning_seeds, steps, grid, tag=f"__grid{k}"
-            )
-    results = run_specs(specs, out_dir / "tuning_episodes", workers, source=preset.origin)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_csv(out_dir / "tuning.csv", [r for r, _, _ in results])
-    chosen: dict[str, dict[str, Any]] = {}
-    for m in methods:
-        scores: dict[str, list[float]] = {}
-        for r, _, _ in results:
-            if r.method == m:
-                s = scores.setdefault(r.overrides, [0, 0.0])
-                s[0] += int(r.success)
-                s[1] += r.total_cost
-        best = min(scores, key=lambda k: (-scores[k][0], scores[k][1]))
-        chosen[m] = {
-            "overrides": json.loads(best),
-            "successes": scores[best][0],
-            "total_cost": scores[best][1],
-        }
-    (out_dir / "tuning.json").write_text(
-        json.dumps({"grid": TUNING_GRID, "chosen": chosen}, indent=2)
-    )
-    return {m: c["overrides"] for m, c in chosen.items()}
-
-
 def write_csv(path: Path, results: Sequence[StudyRow]) -> None:
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as f:
@@ -221,6 +168,26 @@ def markdown_table(results: Sequence[StudyRow], model: str) -> str:
             + f" | {np.mean(costs):.0f} ± {np.std(costs):.0f}"
             + f" | {np.mean(da):.4f} ± {np.std(da):.4f} | {np.mean(sm):.5f} ± {np.std(sm):.5f} |"
         )
+    return "\n".join(lines)
+
+
+def seed_table(results: Sequence[StudyRow], model: str) -> str:
+    """One row per method and seed: successes / initial velocities (mean steps to success),
+    total cost and mean |da| over that seed's runs."""
+    rows = [r for r in results if r.model == model]
+    lines = [
+        "| method | seed | successes (mean steps) | total cost | mean abs da |",
+        "|---|---|---|---|---|",
+    ]
+    for m in dict.fromkeys(r.method for r in rows):
+        for seed in sorted({r.seed for r in rows if r.method == m}):
+            sr = [r for r in rows if r.method == m and r.seed == seed]
+            ok = [r.steps_to_success for r in sr if r.success]
+            cell = f"{len(ok)}/{len(sr)}" + (f" ({np.mean(ok):.0f})" if ok else "")
+            lines.append(
+                f"| {sr[0].label} | {seed} | {cell} | {sum(r.total_cost for r in sr):.0f} "
+                f"| {np.mean([r.mean_abs_diff for r in sr]):.4f} |"
+            )
     return "\n".join(lines)
 
 
@@ -268,7 +235,9 @@ def plot_costs(
         ax.grid(alpha=0.3)
     for ax in axes[:, 0]:
         ax.set_ylabel("state cost per iteration")
-    axes.flat[-1].legend(fontsize=8, loc="upper right")
+    for ax in axes.flat[len(panels) :]:
+        ax.set_visible(False)
+    axes.flat[len(panels) - 1].legend(fontsize=8, loc="upper right")
     fig.suptitle(
         f"Pendulum swing-up, {model} model: median over runs, band = best to worst run "
         "(clamped at 0.01)"
@@ -301,19 +270,22 @@ def load_study(out_dir: Path) -> list[StudyEpisode]:
 
 
 def write_outputs(out: Sequence[StudyEpisode], out_dir: Path) -> None:
-    """``table.md`` and the figures: the five required methods, then the SMPPI variants."""
+    """``table.md`` (methods x velocities, then one row per method and seed) and the figures:
+    the five required methods, then SMPPI beside its variants and those beyond the paper."""
     results = [r for r, _, _ in out]
     models = list(dict.fromkeys(r.model for r in results))
     md = []
     for model in models:
         md.append(f"### {model} model\n\n" + markdown_table(results, model) + "\n")
+        md.append(f"#### {model} model, per seed\n\n" + seed_table(results, model) + "\n")
         plot_costs(out, model, out_dir / f"pendulum_costs_{model}.png", REQUIRED_METHODS)
-        if any(r.method in EXTRA_METHODS for r in results if r.model == model):
+        variants = (*EXTRA_METHODS, *BEYOND_PAPER)
+        if any(r.method in variants for r in results if r.model == model):
             plot_costs(
                 out,
                 model,
                 out_dir / f"pendulum_costs_{model}_smppi_variants.png",
-                ("smppi", *EXTRA_METHODS),
+                ("smppi", *variants),
             )
     (out_dir / "table.md").write_text("\n".join(md))
 
@@ -327,7 +299,7 @@ def run_study(
     preset: EnvPreset,
     out_dir: Path,
     *,
-    methods: Sequence[str] = REQUIRED_METHODS + EXTRA_METHODS,
+    methods: Sequence[str] = DEFAULT_METHODS,
     models: Sequence[str] = ("online_mlp",),
     seeds: Sequence[int] | None = None,
     steps: int | None = None,

@@ -3,9 +3,14 @@ through the online MLP or the analytic twin, and the authors' success criterion.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from smppi_gym.suites.base import MPCParts, MPCRequest, Suite, register_suite
+
+if TYPE_CHECKING:
+    from smppi_gym.envs.pendulum_task import PendulumTask
 
 SWINGUP_ID = "smppi_gym/PendulumSwingUp-v0"
 MODELS = ("online_mlp", "analytic")
@@ -54,8 +59,28 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     training = config_from_dict(
         OnlineTrainingConfig, table.get("training", {}), source=f"{name}.training"
     )
-    learner = OnlineTrainer(training, dtype=request.dtype)
+    prior = exploratory_transitions(task, training.exploration_transitions, training.seed)
+    learner = OnlineTrainer(training, dtype=request.dtype, prior=prior)
     return MPCParts(task, learner.step, task.running_cost, learner)
+
+
+def exploratory_transitions(
+    task: PendulumTask, count: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``count`` transitions ``(states (P, 2), torques (P, 1), next states (P, 2))`` of the
+    task's true dynamics from states uniform over theta in [-pi, pi], theta_dot within the speed
+    limit and torques uniform over the motor's range: data that cover the whole state space,
+    as no controller's episode does (None for ``count = 0``)."""
+    import torch
+
+    if count == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    p = task.params
+    states = rng.uniform([-np.pi, -p.max_speed], [np.pi, p.max_speed], size=(count, 2))
+    torques = rng.uniform(-p.max_torque, p.max_torque, size=(count, 1))
+    nxt = task.dynamics(torch.as_tensor(states), torch.as_tensor(torques)).numpy()
+    return states, torques, nxt
 
 
 SUITE = register_suite(
