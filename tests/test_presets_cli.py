@@ -149,30 +149,11 @@ def test_cli_reports_bad_preset_as_error(tmp_path, capsys):
     assert "steps" in capsys.readouterr().err
 
 
-def test_cli_tuning_writes_the_grid_and_the_choice(tmp_path, capsys):
-    import json
-
-    rc = main(
-        [
-            "pendulum-study",
-            "--tune",
-            "--steps",
-            "20",
-            "--methods",
-            "mppi",
-            "--workers",
-            "1",
-            "--tuning-seeds",
-            "7",
-            "--out",
-            str(tmp_path),
-        ]
-    )
-    assert rc == 0
-    result = json.loads((tmp_path / "tuning.json").read_text())
-    assert len(result["grid"]) == 6
-    assert set(result["chosen"]) == {"mppi"}
-    import csv
-
-    rows = list(csv.DictReader((tmp_path / "tuning.csv").open()))
-    assert len(rows) == 6 * 7 and {r["seed"] for r in rows} == {"7"}
+def test_cli_tuning_refuses_fewer_than_three_tuning_seeds(tmp_path, capsys):
+    # Protocol v2 (studies/pendulum_tuning.py) needs >= 3 tuning seeds; --quick waives it
+    # (tests/test_pendulum_study_v2.py runs that end to end).
+    args = ["pendulum-study", "--tune", "--steps", "20", "--methods", "mppi"]
+    rc = main([*args, "--tuning-seeds", "7", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "at least 3" in capsys.readouterr().err
+    assert not (tmp_path / "tuning.json").exists()
