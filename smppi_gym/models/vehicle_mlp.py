@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import torch
 from torch import nn
@@ -220,7 +221,10 @@ class LearnedVehicleModel:
         self.pair = net.state_dim + net.action_dim
         self.state_size = POSE_DIM + net.state_dim + self.pair * (net.history - 1)
         self.layers = fold_layers(self.net)
-        self.augmented_layers = augment_layers(self.layers, self.history, self.pair)
+        # Transposed, (out, in + 1): the rollout multiplies feature-major (in + 1, K) blocks.
+        self.augmented_layers_t = [
+            w.T.contiguous() for w in augment_layers(self.layers, self.history, self.pair)
+        ]
         self._buffers: dict[str, torch.Tensor] = {}
 
     def predict_change(
@@ -256,15 +260,16 @@ class LearnedVehicleModel:
         return torch.cat((pose + rates * self.dt, vel + delta, features[:, self.pair :]), dim=1)
 
     def _buffer(
-        self, name: str, shape: tuple[int, ...], like: torch.Tensor, *, ones_last: bool = False
+        self, name: str, shape: tuple[int, ...], like: torch.Tensor, *, ones_row: bool = False
     ) -> torch.Tensor:
         """A reused scratch tensor (reallocated only when the shape, dtype or device change);
-        ``ones_last``: its last column is set to 1 when it is made (nothing writes there)."""
+        ``ones_row``: its last row (``[..., -1, :]``) is set to 1 when it is made (nothing
+        writes there)."""
         buf = self._buffers.get(name)
         if buf is None or (buf.shape, buf.dtype, buf.device) != (shape, like.dtype, like.device):
             buf = self._buffers[name] = torch.empty(shape, dtype=like.dtype, device=like.device)
-            if ones_last:
-                buf[..., -1] = 1.0
+            if ones_row:
+                buf[..., -1, :] = 1.0
         return buf
 
     @torch.inference_mode()
@@ -280,65 +285,111 @@ class LearnedVehicleModel:
         ``running_cost(x_{t+1}, a_t, t)`` (plus ``terminal_cost(x_T)``), the function of
         stepping :meth:`step` T times (equal to float rounding), in fewer and cheaper ops.
 
-        - The state-action pairs of all K samples live in one ``(K, T + h - 1, 6)`` buffer that
+        - Everything is held feature-major, ``(features, K)``, so that each network layer is
+          one ``mm`` of its transposed weights with a contiguous ``(in, K)`` block and every
+          per-sample quantity (a pose coordinate, a velocity) is one contiguous row: the
+          sample-major ``(K, features)`` layout is 1.5x slower in the ``mm`` of these narrow
+          layers and makes every element-wise op strided.
+        - The state-action pairs of all K samples live in one ``(T + h - 1, 6, K)`` buffer that
           holds the history, the sampled actions and, step by step, the predicted velocities,
-          each pair followed by a constant 1. The network reads its input as a strided window
-          of ``h`` rows of it: nothing is concatenated or shifted per step.
-        - The biases ride in the weights (:func:`augment_layers`) against that 1 and a ones
-          column kept in every hidden buffer, so each layer is one ``mm`` written straight into
+          each pair followed by a row of ones. The network's input at step t is rows t..t+h-1
+          of it, a contiguous view: nothing is concatenated, shifted or copied per step.
+        - The biases ride in the weights (:func:`augment_layers`) against those ones and a ones
+          row kept in every hidden buffer, so each layer is one ``mm`` written straight into
           its reused buffer: ``addmm`` would first copy the bias over the whole output, which
           costs as much as the product for layers this narrow.
-        - The cost sees ``(K, 6)`` states ``[X, Y, psi, v_x, v_y, r]`` (the planning state
-          without its history, which no running cost reads); the terminal cost gets the full
-          planning state.
+        - The cost sees ``(K, 6)`` states ``[X, Y, psi, v_x, v_y, r]`` (a transposed view of the
+          ``(6, K)`` frame: the planning state without its history, which no running cost
+          reads) and ``(K, 2)`` actions (views); the terminal cost gets the full planning state.
         """
         k, horizon = actions.shape[0], actions.shape[1]
-        h, nx, dt = self.history, self.net.state_dim, self.dt
+        h, nx = self.history, self.net.state_dim
         like = actions
-        pairs = self._buffer("pairs", (k, horizon + h - 1, self.pair + 1), like, ones_last=True)
-        frame = self._buffer("frame", (k, POSE_DIM + nx), like)
+        pairs = self._buffer("pairs", (horizon + h - 1, self.pair + 1, k), like, ones_row=True)
+        frame = self._buffer("frame", (POSE_DIM + nx, k), like)
         hidden = [
-            self._buffer(f"hidden{i}", (k, w.shape[1] + 1), like, ones_last=True)
-            for i, w in enumerate(self.augmented_layers[:-1])
+            self._buffer(f"hidden{i}", (w.shape[0] + 1, k), like, ones_row=True)
+            for i, w in enumerate(self.augmented_layers_t[:-1])
         ]
-        delta = self._buffer("delta", (k, nx), like)
-        mid = self._buffer("mid", (k, nx), like)
-        psi_mid, cos, sin, tmp = (self._buffer(name, (k,), like) for name in "pcst")
+        delta = self._buffer("delta", (nx, k), like)
         state = state.to(like.dtype)
-        pairs[:, : h - 1, : self.pair] = state[POSE_DIM + nx :].view(h - 1, self.pair)
-        pairs[:, h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx]
-        pairs[:, h - 1 :, nx : self.pair] = actions
-        frame.copy_(state[: POSE_DIM + nx].expand(k, -1))
-        pose, vel = frame[:, :POSE_DIM], frame[:, POSE_DIM:]
-        outputs = [buf[:, :-1] for buf in hidden] + [delta]
+        past = state[POSE_DIM + nx :].view(h - 1, self.pair, 1)
+        pairs[: h - 1, : self.pair] = past
+        pairs[h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx, None]
+        pairs[h - 1 :, nx : self.pair] = actions.permute(1, 2, 0)
+        frame.copy_(state[: POSE_DIM + nx, None].expand(-1, k))
+        outputs = [buf[:-1] for buf in hidden] + [delta]
+        step_pose = self._pose_step(frame, delta)
         total: torch.Tensor | None = None
         for t in range(horizon):
-            z = pairs[:, t : t + h].reshape(k, h * (self.pair + 1))
-            for i, (weight, out) in enumerate(zip(self.augmented_layers, outputs, strict=True)):
-                torch.mm(z, weight, out=out)
+            z = pairs[t : t + h].view(h * (self.pair + 1), k)
+            for i, (weight, out) in enumerate(zip(self.augmented_layers_t, outputs, strict=True)):
+                torch.mm(weight, z, out=out)
                 if i < len(hidden):
-                    z = hidden[i].clamp_min_(0.0)  # contiguous, and relu keeps the ones
-            # The midpoint rule of ``step``, term by term, in place.
-            torch.add(vel, delta, alpha=0.5, out=mid)
-            torch.add(pose[:, 2], mid[:, 2], alpha=0.5 * dt, out=psi_mid)
-            torch.cos(psi_mid, out=cos)
-            torch.sin(psi_mid, out=sin)
-            v_x, v_y = mid[:, 0], mid[:, 1]
-            torch.mul(v_x, cos, out=tmp).sub_(v_y * sin)
-            pose[:, 0].add_(tmp.mul_(dt))
-            torch.mul(v_x, sin, out=tmp).add_(v_y * cos)
-            pose[:, 1].add_(tmp.mul_(dt))
-            pose[:, 2].add_(mid[:, 2] * dt)
-            vel.add_(delta)
+                    z = hidden[i].clamp_min_(0.0)  # relu keeps the ones row
+            step_pose()
             if t + 1 < horizon:
-                pairs[:, t + h, :nx] = vel
-            cost = running_cost(frame, actions[:, t], t)
+                pairs[t + h, :nx] = frame[POSE_DIM:]
+            cost = running_cost(frame.T, actions[:, t], t)
             total = cost.clone() if total is None else total.add_(cost)
         assert total is not None  # T >= 1
         if terminal_cost is not None:
-            history = pairs[:, horizon : horizon + h - 1, : self.pair].reshape(k, -1)
-            total.add_(terminal_cost(torch.cat((frame, history), dim=1)))
+            history = pairs[horizon : horizon + h - 1, : self.pair].permute(2, 0, 1)
+            total.add_(terminal_cost(torch.cat((frame.T, history.reshape(k, -1)), dim=1)))
         return total
+
+    def _pose_step(
+        self, frame: torch.Tensor, delta: torch.Tensor, compiled: bool | None = None
+    ) -> Callable[[], None]:
+        """The midpoint rule of :meth:`step` on the ``(6, K)`` frame in place, given the
+        predicted change ``delta`` ``(3, K)``: one compiled pass over K
+        (:func:`_pose_step_into`; ``compiled=None``: on the CPU), else term by term in tensor
+        ops into reused rows (some fifteen passes over K)."""
+        dt = self.dt
+        if frame.device.type == "cpu" if compiled is None else compiled:
+            frame_np, delta_np = frame.numpy(), delta.numpy()
+            # In the frame's dtype, as the tensor ops take their scalars.
+            factors = np.array([0.5, dt, 0.5 * dt], dtype=frame_np.dtype)
+            return lambda: _pose_step_into(frame_np, delta_np, factors)
+        pose, vel = frame[:POSE_DIM], frame[POSE_DIM:]
+        mid = torch.empty_like(delta)
+        psi_mid, cos, sin, tmp = delta.new_empty((4, delta.shape[1])).unbind(0)
+
+        def step_pose() -> None:
+            torch.add(vel, delta, alpha=0.5, out=mid)
+            torch.add(pose[2], mid[2], alpha=0.5 * dt, out=psi_mid)
+            torch.cos(psi_mid, out=cos)
+            torch.sin(psi_mid, out=sin)
+            v_x, v_y = mid[0], mid[1]
+            torch.mul(v_x, cos, out=tmp).sub_(v_y * sin)
+            pose[0].add_(tmp.mul_(dt))
+            torch.mul(v_x, sin, out=tmp).add_(v_y * cos)
+            pose[1].add_(tmp.mul_(dt))
+            pose[2].add_(mid[2] * dt)
+            vel.add_(delta)
+
+        return step_pose
+
+
+@numba.njit(cache=True)
+def _pose_step_into(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
+    """:meth:`LearnedVehicleModel.step`'s pose and velocity update on ``frame`` ``(6, K)`` in
+    place, from ``delta`` ``(3, K)``, with ``factors`` = ``[0.5, dt, dt / 2]`` in the frame's
+    dtype, in the order of the tensor ops (float64 agrees with them to the last bits, float32
+    to its rounding: the sine and cosine are libm's, not torch's)."""
+    half, step, half_step = factors[0], factors[1], factors[2]
+    for k in range(frame.shape[1]):
+        v_x = frame[3, k] + half * delta[0, k]
+        v_y = frame[4, k] + half * delta[1, k]
+        r = frame[5, k] + half * delta[2, k]
+        psi_mid = frame[2, k] + half_step * r
+        cos, sin = math.cos(psi_mid), math.sin(psi_mid)
+        frame[0, k] += (v_x * cos - v_y * sin) * step
+        frame[1, k] += (v_x * sin + v_y * cos) * step
+        frame[2, k] += r * step
+        frame[3, k] += delta[0, k]
+        frame[4, k] += delta[1, k]
+        frame[5, k] += delta[2, k]
 
 
 def augment_layers(
