@@ -228,6 +228,41 @@ def test_action_difference_cost_smooths_mppi():
     assert (costly[1:] - costly[:-1]).abs().mean() < (plain[1:] - plain[:-1]).abs().mean()
 
 
+@pytest.mark.parametrize("weight", [[[0.8, 0.0], [0.0, 0.3]], [[0.8, 0.2], [0.2, 0.3]]])
+def test_smoothness_cost_is_the_quadratic_form_of_the_action_differences(weight):
+    """Diagonal or full W, with and without the last applied action: the cost per sample is
+    ``sum_t d_t' W d_t`` over the differences of the sequence (from ``a_{-1}`` when asked),
+    on a sample-major and on a permuted (T, m, K) layout alike."""
+    ctrl = SMPPI(
+        lambda x, a: x,
+        lambda x, a, t: x[:, 0],
+        SMPPIConfig(num_samples=6, horizon=5, noise_sigma=[1.0, 1.0], omega=weight),
+        action_dim=2,
+        dtype=torch.float64,
+    )
+    gen = torch.Generator().manual_seed(0)
+    actions = torch.randn(6, 5, 2, generator=gen, dtype=torch.float64)
+    last = torch.randn(2, generator=gen, dtype=torch.float64)
+    w = torch.tensor(weight, dtype=torch.float64)
+
+    def expected(seq):
+        diff = seq[:, 1:] - seq[:, :-1]
+        return torch.einsum("ktm,mn,ktn->k", diff, w, diff)
+
+    permuted = actions.permute(1, 2, 0).contiguous().permute(2, 0, 1)
+    for seq in (actions, permuted):
+        got = ctrl._smoothness_cost(seq, ctrl.omega, include_last=True)  # no last action yet
+        torch.testing.assert_close(got, expected(actions), rtol=1e-12, atol=1e-12)
+        ctrl.last_action = last
+        with_last = torch.cat((last.expand(6, 1, 2), actions), dim=1)
+        got = ctrl._smoothness_cost(seq, ctrl.omega, include_last=True)
+        torch.testing.assert_close(got, expected(with_last), rtol=1e-12, atol=1e-12)
+        got = ctrl._smoothness_cost(seq, ctrl.omega, include_last=False)
+        torch.testing.assert_close(got, expected(actions), rtol=1e-12, atol=1e-12)
+        ctrl.last_action = None
+    assert torch.equal(actions, permuted)  # the differences are fresh, the actions untouched
+
+
 def test_zero_mean_samples_are_centred_on_the_prior():
     ctrl = pendulum_mppi(
         num_samples=100,

@@ -80,6 +80,23 @@ def _check_shape(
         raise ValueError(f"{name} must return shape {symbols} = {expected}, got {got}")
 
 
+class _QuadraticForm:
+    """``sum_s d_s' W d_s`` per sample of differences ``d`` ``(K, S, m)`` (a fresh tensor: it is
+    overwritten) for a weight W ``(m, m)`` with diagonal ``diagonal`` ``(m,)``.
+
+    A diagonal W (every preset's) is one scaled square summed over S and m: 8x faster than the
+    einsum over the full matrix on (K, 40, 2) differences, and layout-agnostic.
+    """
+
+    def __init__(self, weight: torch.Tensor, diagonal: torch.Tensor, is_diagonal: bool) -> None:
+        self.weight, self.diagonal, self.is_diagonal = weight, diagonal, is_diagonal
+
+    def __call__(self, diff: torch.Tensor) -> torch.Tensor:
+        if self.is_diagonal:
+            return diff.square_().mul_(self.diagonal).sum(dim=(1, 2))
+        return (diff @ self.weight).mul_(diff).sum(dim=(1, 2))
+
+
 @dataclass(frozen=True)
 class _Update:
     """What one command computed (fresh copies, not the controller's own tensors); see
@@ -228,16 +245,17 @@ class _Sampler:
         return self.gamma * torch.einsum("tm,ktm->k", mean @ self.sigma_inv, noise)
 
     def _smoothness_cost(
-        self, actions: torch.Tensor, weight: torch.Tensor | None, include_last: bool
+        self, actions: torch.Tensor, weight: _QuadraticForm | None, include_last: bool
     ) -> torch.Tensor:
-        """``sum_t (a_t - a_{t-1})' W (a_t - a_{t-1})`` per sample for ``actions`` ``(K, T, m)``."""
+        """``sum_t (a_t - a_{t-1})' W (a_t - a_{t-1})`` per sample for ``actions`` ``(K, T, m)``
+        (from ``a_{-1}``, the last applied action, when ``include_last`` and there is one)."""
         if weight is None:
             return torch.zeros(self.K, device=self.device, dtype=self.dtype)
+        cost = weight(actions[:, 1:] - actions[:, :-1])
         if include_last and self.last_action is not None:
-            prev = self.last_action.expand(self.K, 1, self.m)
-            actions = torch.cat((prev, actions), dim=1)
-        diff = actions[:, 1:] - actions[:, :-1]
-        return torch.einsum("ktm,mn,ktn->k", diff, weight, diff)
+            # The first difference on its own: no (K, T + 1, m) concatenation.
+            cost += weight(actions[:, :1] - self.last_action)
+        return cost
 
     def _weights(self, costs: torch.Tensor) -> tuple[torch.Tensor, bool]:
         finite = torch.isfinite(costs)
@@ -248,13 +266,15 @@ class _Sampler:
         weights = torch.softmax(-(costs - beta) / self.temperature, dim=0)
         return weights, False
 
-    def _weight_matrix(self, value: object, name: str) -> torch.Tensor | None:
+    def _weight_matrix(self, value: object, name: str) -> _QuadraticForm | None:
         matrix = _as_matrix(name, value, self.m)  # type: ignore[arg-type]
         if not np.any(matrix):
             return None
         if np.linalg.eigvalsh((matrix + matrix.T) / 2).min() < 0:
             raise ValueError(f"{name} must be positive semi-definite, got {matrix.tolist()}")
-        return self._tensor(matrix)
+        diagonal = np.diag(matrix).copy()
+        is_diagonal = np.count_nonzero(matrix - np.diag(diagonal)) == 0
+        return _QuadraticForm(self._tensor(matrix), self._tensor(diagonal), is_diagonal)
 
     def _finish(self, update: _Update, action: torch.Tensor, applied: bool) -> torch.Tensor:
         """Record the diagnostics of ``update`` and return ``action`` ``(m,)``; the controller
