@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from smppi_gym.envs.kart.task import KartCost, KartCostWeights, KartHistoryTask
+from smppi_gym.envs.kart.task import KartCost, KartCostWeights, KartHistoryTask, _atan
 from smppi_gym.envs.kart.track import make_track
 
 
@@ -74,3 +74,12 @@ def test_cpu_kernel_equals_the_tensor_cost_on_and_off_the_track():
         torch.testing.assert_close(fused, tensor, rtol=1e-12, atol=1e-9)
     off_track = cost.cost_map.lookup(states[:, 0], states[:, 1])
     assert 0.1 < float(off_track.mean()) < 0.9  # the test covers both sides of the edge
+
+
+def test_the_kernels_arctangent_is_libms_to_one_ulp():
+    rng = np.random.default_rng(0)
+    special = [0.0, -0.0, 0.66, -0.66, 2.414213562373095, 1e-300, 1e300, np.inf, -np.inf]
+    xs = np.concatenate([rng.normal(0.0, s, 20000) for s in (0.01, 0.5, 2.0, 1e4)] + [special])
+    ours = np.array([_atan(float(x)) for x in xs])
+    np.testing.assert_allclose(ours, np.arctan(xs), rtol=2.3e-16, atol=0.0)
+    assert np.isnan(_atan(float("nan")))
