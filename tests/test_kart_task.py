@@ -83,3 +83,21 @@ def test_the_kernels_arctangent_is_libms_to_one_ulp():
     ours = np.array([_atan(float(x)) for x in xs])
     np.testing.assert_allclose(ours, np.arctan(xs), rtol=2.3e-16, atol=0.0)
     assert np.isnan(_atan(float("nan")))
+
+
+def test_the_cost_kernel_runs_on_torchs_thread_count_with_the_same_result():
+    import numba
+
+    cost = KartCost(make_track(), dtype=torch.float32)
+    states = torch.randn(5000, 6, generator=torch.Generator().manual_seed(1)) * 20.0
+    before = torch.get_num_threads()
+    try:
+        results = []
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            results.append(cost(states, torch.zeros(5000, 2), 3))
+            assert numba.get_num_threads() == min(threads, numba.config.NUMBA_NUM_THREADS)
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(results[0], results[1])
+    torch.testing.assert_close(results[0], cost.cost_tensor(states, 3), rtol=1e-5, atol=1e-3)

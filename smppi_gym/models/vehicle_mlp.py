@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from smppi_gym.parallel import match_torch_threads
 from smppi_gym.weight_files import (
     check_finite_tensors,
     file_sha256,
@@ -350,6 +351,7 @@ class LearnedVehicleModel:
             frame_np, delta_np = frame.numpy(), delta.numpy()
             # In the frame's dtype, as the tensor ops take their scalars.
             factors = np.array([0.5, dt, 0.5 * dt], dtype=frame_np.dtype)
+            match_torch_threads()
             return lambda: _pose_step_into(frame_np, delta_np, factors)
         pose, vel = frame[:POSE_DIM], frame[POSE_DIM:]
         mid = torch.empty_like(delta)
@@ -371,14 +373,15 @@ class LearnedVehicleModel:
         return step_pose
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _pose_step_into(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
     """:meth:`LearnedVehicleModel.step`'s pose and velocity update on ``frame`` ``(6, K)`` in
     place, from ``delta`` ``(3, K)``, with ``factors`` = ``[0.5, dt, dt / 2]`` in the frame's
     dtype, in the order of the tensor ops (float64 agrees with them to the last bits, float32
-    to its rounding: the sine and cosine are libm's, not torch's)."""
+    to its rounding: the sine and cosine are libm's, not torch's); the samples are split over
+    numba's threads (:func:`~smppi_gym.parallel.match_torch_threads`)."""
     half, step, half_step = factors[0], factors[1], factors[2]
-    for k in range(frame.shape[1]):
+    for k in numba.prange(frame.shape[1]):
         v_x = frame[3, k] + half * delta[0, k]
         v_y = frame[4, k] + half * delta[1, k]
         r = frame[5, k] + half * delta[2, k]

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from smppi_gym.envs.kart.track import Course, signed_distance_at
+from smppi_gym.parallel import match_torch_threads
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,7 @@ class KartCost:
             return self.cost_tensor(states, t)
         w = self.weights
         out = torch.empty(states.shape[0], dtype=states.dtype)
+        match_torch_threads()
         _kart_cost_into(
             states.detach().numpy(),
             out.numpy(),
@@ -148,7 +150,7 @@ def _atan(x: float) -> float:
     return -y if x < 0.0 else y
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _kart_cost_into(
     states: np.ndarray,
     out: np.ndarray,
@@ -166,8 +168,9 @@ def _kart_cost_into(
     min_speed: float,
 ) -> None:
     """:meth:`KartCost.cost_tensor` for each row of ``states`` ``(K, n >= 6)`` into ``out``
-    ``(K,)``; ``track_weight`` is alpha_track * discount^t * penalty."""
-    for k in range(states.shape[0]):
+    ``(K,)``; ``track_weight`` is alpha_track * discount^t * penalty. The samples are split
+    over numba's threads (:func:`~smppi_gym.parallel.match_torch_threads`)."""
+    for k in numba.prange(states.shape[0]):
         x, y, v_x, v_y = states[k, 0], states[k, 1], states[k, 3], states[k, 4]
         off = False
         if not open_area:

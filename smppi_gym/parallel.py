@@ -1,0 +1,30 @@
+"""The threads of the compiled (numba) kernels: as many as torch's, on numba's workqueue layer.
+
+The kart cost and the learned model's pose update are numba ``prange`` loops over the K
+samples, run between torch ops in every horizon step. Numba's OpenMP layer is a second GNU
+OpenMP runtime beside the one torch ships, and the two pools' spinning threads fight over the
+cores: on the 2-core machine a K = 10000 kart act took 5-10x longer with it, against the same
+CPU time as the serial loops on the workqueue layer. So, unless ``NUMBA_THREADING_LAYER`` says
+otherwise, numba uses the workqueue (fork-safe; a parallel kernel must not be entered from two
+Python threads at once, which nothing in this package does: the runner uses processes).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numba
+import torch
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"  # type: ignore[attr-defined]
+
+
+def match_torch_threads() -> None:
+    """Run numba's parallel loops on as many threads as torch uses (at most numba's pool size),
+    so that one setting, ``torch.set_num_threads``, governs a whole command: a 1-thread run
+    stays on one thread, and the kernels use both cores of a 2-core machine when torch does."""
+    pool = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+    n = max(1, min(torch.get_num_threads(), pool))
+    if numba.get_num_threads() != n:
+        numba.set_num_threads(n)
