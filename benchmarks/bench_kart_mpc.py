@@ -1,7 +1,8 @@
 """One KartTrack MPC ``act`` at the paper's size, against its compute floor (issue #9, part 2).
 
 Builds the shipped ``mppi`` and ``smppi`` presets for ``smppi_gym/KartTrack-v0`` through the
-agent factory (the learned vehicle model, and the oracle twin with ``--oracle``), drives the
+agent factory (``--models``: the learned vehicle model with its default h = 4 and its
+paper-protocol h = 2 weights, the oracle twin, the twin compiled), drives the
 validation scenario from a standing start with the reference driver for a few seconds so the
 states are realistic, then times ``agent.act`` on the observations that follow. Every variant
 sees the same observations, and calls are interleaved round-robin so load from other processes
@@ -9,12 +10,14 @@ hits them alike; each cell is the median over the rounds.
 
 The floor is the learned network's arithmetic over K x T (the folded network the rollout runs,
 and the paper's network as written: the issue's 3.73 GFLOP at h = 2) at the sgemm rate measured
-in the same process (a 2048^3 float32 matmul). Reported: median act ms, the floor ms, the ratio.
+in the same process (a 2048^3 float32 matmul). Reported: median act ms, its sampling (noise,
+clamp, SMPPI's integration) and rollout (model and cost) parts, the floor ms, the ratio (the
+oracle has no floor: it is no network).
 
 Usage::
 
-    python benchmarks/bench_kart_mpc.py                       # K in {1000, 10000}, learned model
-    python benchmarks/bench_kart_mpc.py --oracle --samples 2000 10000
+    python benchmarks/bench_kart_mpc.py          # K in {1000, 10000}, both learned models
+    python benchmarks/bench_kart_mpc.py --models oracle oracle-compiled --samples 2000 10000
     python benchmarks/bench_kart_mpc.py --threads 1 --rounds 5 --out runs/bench/kart_mpc.json
 """
 
@@ -93,87 +96,133 @@ def observations(steps: int, warmup_steps: int, oracle: bool) -> list[tuple[np.n
     return seen
 
 
-def build(method: str, samples: int, oracle: bool, weights: str | None) -> Any:
+MODELS = ("default", "paper", "oracle", "oracle-compiled")
+"""The learned model's shipped weights (default h = 4, the paper-protocol h = 2), the oracle
+twin, and the twin compiled (``model_options = {compile = true}``)."""
+
+
+def build(method: str, samples: int, model: str) -> Any:
     _, table = load_agent_preset(method, KART_ID)
     env_kwargs: dict[str, Any] = {"scenario": "validation"}
-    if oracle:
-        table = dict(table, model="oracle")
+    if model.startswith("oracle"):
+        table = dict(table, model="oracle", model_options={"compile": model == "oracle-compiled"})
         env_kwargs["observation"] = "full"
-    elif weights is not None:
-        table = dict(table, model_options={"weights": f"vehicle_mlp_{weights}"})
+    elif model != "default":
+        table = dict(table, model_options={"weights": f"vehicle_mlp_{model}"})
     return make_mpc_agent(
         KART_ID,
         table,
-        name=f"{method}/{'oracle' if oracle else 'learned'}/K={samples}",
+        name=f"{method}/{model}/K={samples}",
         overrides={"num_samples": samples},
         env_kwargs=env_kwargs,
     )
+
+
+class PartTimer:
+    """Wall time per act spent in the controller's sampling (noise, clamp, SMPPI's integration)
+    and in the rollout (model and cost over K x T); the rest of an act is the update."""
+
+    def __init__(self, controller: Any) -> None:
+        self.seconds = {"sample": 0.0, "rollout": 0.0}
+        controller._sample = self._timed(controller._sample, "sample")
+        controller._rollout = self._timed(controller._rollout, "rollout")
+        integration = getattr(controller, "integration", None)
+        if integration is not None:
+            integration.samples = self._timed(integration.samples, "sample")
+
+    def _timed(self, fn: Any, part: str) -> Any:
+        def timed(*args: Any) -> Any:
+            start = time.perf_counter()
+            out = fn(*args)
+            self.seconds[part] += time.perf_counter() - start
+            return out
+
+        return timed
+
+    def take(self) -> dict[str, float]:
+        taken, self.seconds = self.seconds, dict.fromkeys(self.seconds, 0.0)
+        return taken
+
+
+def time_acts(
+    agents: dict[tuple[str, str, int], Any], obs: dict[bool, list], rounds: int
+) -> dict[tuple[str, str, int], dict[str, list[float]]]:
+    """Per agent, the wall time of each act and of its parts (s), over ``rounds`` interleaved
+    rounds after one warm-up act each."""
+    timers = {key: PartTimer(agent.controller) for key, agent in agents.items()}
+    times: dict[tuple[str, str, int], dict[str, list[float]]] = {
+        key: {"act": [], "sample": [], "rollout": []} for key in agents
+    }
+    for key, agent in agents.items():  # warm-up: first calls allocate the buffers and compile
+        agent.reset(seed=0)
+        agent.act(*obs[key[1].startswith("oracle")][0])
+        timers[key].take()
+    keys = list(agents)
+    for r in range(rounds):
+        for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
+            o, info = obs[key[1].startswith("oracle")][r + 1]
+            start = time.perf_counter()
+            agents[key].act(o, info)
+            times[key]["act"].append(time.perf_counter() - start)
+            for part, seconds in timers[key].take().items():
+                times[key][part].append(seconds)
+    return times
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, nargs="+", default=[1000, 10000])
     parser.add_argument("--methods", nargs="+", default=["mppi", "smppi"])
-    parser.add_argument("--oracle", action="store_true", help="also time the oracle twin")
-    parser.add_argument(
-        "--weights", choices=["paper"], help="a shipped learned-model variant (default: default)"
-    )
+    parser.add_argument("--models", nargs="+", choices=MODELS, default=["default", "paper"])
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    models = [False, True] if args.oracle else [False]
-    obs = {m: observations(args.rounds + 2, 30, m) for m in models}
+    kinds = sorted({m.startswith("oracle") for m in args.models})
+    obs = {oracle: observations(args.rounds + 2, 30, oracle) for oracle in kinds}
     agents = {
-        (method, oracle, k): build(method, k, oracle, args.weights)
+        (method, model, k): build(method, k, model)
         for method in args.methods
-        for oracle in models
+        for model in args.models
         for k in args.samples
     }
-    times: dict[tuple[str, bool, int], list[float]] = {key: [] for key in agents}
-    for key, agent in agents.items():  # warm-up: first calls allocate the buffers
-        agent.reset(seed=0)
-        agent.act(*obs[key[1]][0])
-    keys = list(agents)
-    for r in range(args.rounds):
-        for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
-            o, info = obs[key[1]][r + 1]
-            start = time.perf_counter()
-            agents[key].act(o, info)
-            times[key].append(time.perf_counter() - start)
+    times = time_acts(agents, obs, args.rounds)
     rate = sgemm_rate()
     rows = []
-    for (method, oracle, k), ts in times.items():
-        flops = network_flops(k, args.weights)
-        act_ms = 1e3 * statistics.median(ts)
-        floor_ms = 1e3 * flops["folded"] / rate
-        paper_floor_ms = 1e3 * flops["paper"] / rate
-        rows.append(
-            {
-                "method": method,
-                "model": "oracle" if oracle else f"learned ({args.weights or 'default'})",
-                "num_samples": k,
-                "horizon": HORIZON,
-                "act_ms": act_ms,
-                "floor_ms": floor_ms,
-                "paper_net_floor_ms": paper_floor_ms,
-                "ratio": act_ms / floor_ms,
-                "ratio_paper_net": act_ms / paper_floor_ms,
-            }
-        )
+    for (method, model, k), parts in times.items():
+        row: dict[str, Any] = {"method": method, "model": model, "num_samples": k}
+        row.update({f"{p}_ms": 1e3 * statistics.median(ts) for p, ts in parts.items()})
+        if not model.startswith("oracle"):
+            flops = network_flops(k, None if model == "default" else model)
+            row["floor_ms"] = 1e3 * flops["folded"] / rate
+            row["paper_net_floor_ms"] = 1e3 * flops["paper"] / rate
+            row["ratio"] = row["act_ms"] / row["floor_ms"]
+            row["ratio_paper_net"] = row["act_ms"] / row["paper_net_floor_ms"]
+        rows.append(row)
     print(f"threads {args.threads}, sgemm {rate / 1e9:.0f} GFLOP/s, load {os.getloadavg()}")
-    print("| method | model | K | act ms | floor ms (folded / paper net) | ratio |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| method | model | K | act ms | sample / rollout ms | floor ms (folded / paper net) "
+        "| ratio |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for row in rows:
+        floor = ratio = "-"
+        if "floor_ms" in row:
+            floor = f"{row['floor_ms']:.1f} / {row['paper_net_floor_ms']:.1f}"
+            ratio = f"{row['ratio']:.2f} / {row['ratio_paper_net']:.2f}"
         print(
             f"| {row['method']} | {row['model']} | {row['num_samples']} | {row['act_ms']:.1f} | "
-            f"{row['floor_ms']:.1f} / {row['paper_net_floor_ms']:.1f} | "
-            f"{row['ratio']:.2f} / {row['ratio_paper_net']:.2f} |"
+            f"{row['sample_ms']:.1f} / {row['rollout_ms']:.1f} | {floor} | {ratio} |"
         )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"threads": args.threads, "sgemm_gflops": rate / 1e9, "machine": platform.node()}
+        meta = {
+            "threads": args.threads,
+            "sgemm_gflops": rate / 1e9,
+            "machine": platform.node(),
+            "load": os.getloadavg(),
+        }
         args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
 
 
