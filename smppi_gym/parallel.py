@@ -20,11 +20,17 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"  # type: ignore[attr-defined]
 
 
-def match_torch_threads() -> None:
-    """Run numba's parallel loops on as many threads as torch uses (at most numba's pool size),
-    so that one setting, ``torch.set_num_threads``, governs a whole command: a 1-thread run
-    stays on one thread, and the kernels use both cores of a 2-core machine when torch does."""
+MIN_PARALLEL_SAMPLES = 4096
+"""Fewer samples than this run on one thread: a kernel pass over them takes some tens of
+microseconds, about what waking the workqueue's threads costs."""
+
+
+def match_torch_threads(samples: int) -> None:
+    """Run numba's parallel loops over ``samples`` samples on as many threads as torch uses (at
+    most numba's pool size; one below :data:`MIN_PARALLEL_SAMPLES`), so that one setting,
+    ``torch.set_num_threads``, governs a whole command: a 1-thread run stays on one thread, and
+    the kernels use both cores of a 2-core machine when torch does."""
     pool = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
-    n = max(1, min(torch.get_num_threads(), pool))
+    n = 1 if samples < MIN_PARALLEL_SAMPLES else max(1, min(torch.get_num_threads(), pool))
     if numba.get_num_threads() != n:
         numba.set_num_threads(n)

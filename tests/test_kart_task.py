@@ -88,15 +88,20 @@ def test_the_kernels_arctangent_is_libms_to_one_ulp():
 def test_the_cost_kernel_runs_on_torchs_thread_count_with_the_same_result():
     import numba
 
+    from smppi_gym.parallel import MIN_PARALLEL_SAMPLES
+
     cost = KartCost(make_track(), dtype=torch.float32)
-    states = torch.randn(5000, 6, generator=torch.Generator().manual_seed(1)) * 20.0
+    k = MIN_PARALLEL_SAMPLES
+    states = torch.randn(k, 6, generator=torch.Generator().manual_seed(1)) * 20.0
     before = torch.get_num_threads()
     try:
         results = []
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            results.append(cost(states, torch.zeros(5000, 2), 3))
+            results.append(cost(states, torch.zeros(k, 2), 3))
             assert numba.get_num_threads() == min(threads, numba.config.NUMBA_NUM_THREADS)
+            cost(states[: k - 1], torch.zeros(k - 1, 2), 3)
+            assert numba.get_num_threads() == 1  # too few samples to wake a second thread
     finally:
         torch.set_num_threads(before)
     assert torch.equal(results[0], results[1])

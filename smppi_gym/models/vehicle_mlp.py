@@ -351,7 +351,7 @@ class LearnedVehicleModel:
             frame_np, delta_np = frame.numpy(), delta.numpy()
             # In the frame's dtype, as the tensor ops take their scalars.
             factors = np.array([0.5, dt, 0.5 * dt], dtype=frame_np.dtype)
-            match_torch_threads()
+            match_torch_threads(frame.shape[1])
             return lambda: _pose_step_into(frame_np, delta_np, factors)
         pose, vel = frame[:POSE_DIM], frame[POSE_DIM:]
         mid = torch.empty_like(delta)

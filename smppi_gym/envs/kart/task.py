@@ -81,7 +81,7 @@ class KartCost:
             return self.cost_tensor(states, t)
         w = self.weights
         out = torch.empty(states.shape[0], dtype=states.dtype)
-        match_torch_threads()
+        match_torch_threads(states.shape[0])
         _kart_cost_into(
             states.detach().numpy(),
             out.numpy(),
