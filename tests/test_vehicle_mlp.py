@@ -127,6 +127,25 @@ def test_fused_rollout_scores_what_stepping_scores(history):
     torch.testing.assert_close(again, direct, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_pose_update_equals_the_tensor_ops(dtype):
+    """The CPU's numba pass and the tensor ops other devices run update the frame alike: to the
+    last bits in float64, to float32 rounding in float32."""
+    model = LearnedVehicleModel(VehicleMLP(history=2), dtype=dtype)
+    gen = torch.Generator().manual_seed(0)
+    frame = torch.randn(6, 5000, generator=gen, dtype=dtype) * 5.0
+    delta = torch.randn(3, 5000, generator=gen, dtype=dtype)
+    frames = {}
+    for compiled in (True, False):
+        frames[compiled] = frame.clone()
+        step = model._pose_step(frames[compiled], delta, compiled=compiled)
+        for _ in range(3):
+            step()
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    torch.testing.assert_close(frames[True], frames[False], rtol=tol, atol=tol)
+    assert not torch.equal(frames[True], frame)
+
+
 def test_history_shifts_and_pose_integrates_velocity():
     net = VehicleMLP(history=2)
     torch.nn.init.zeros_(net.net[-1].weight)
