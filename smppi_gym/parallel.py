@@ -25,12 +25,16 @@ MIN_PARALLEL_SAMPLES = 4096
 microseconds, about what waking the workqueue's threads costs."""
 
 
-def match_torch_threads(samples: int) -> None:
-    """Run numba's parallel loops over ``samples`` samples on as many threads as torch uses (at
-    most numba's pool size; one below :data:`MIN_PARALLEL_SAMPLES`), so that one setting,
-    ``torch.set_num_threads``, governs a whole command: a 1-thread run stays on one thread, and
-    the kernels use both cores of a 2-core machine when torch does."""
+def threads_for(samples: int) -> int:
+    """The threads for a kernel pass over ``samples`` samples: as many as torch uses (at most
+    numba's pool size; numba is set to that many), or 1 below :data:`MIN_PARALLEL_SAMPLES`.
+
+    One setting, ``torch.set_num_threads``, thus governs a whole command. With 1, callers run
+    the serial twin of a kernel: a parallel kernel hands even a 1-thread pass to a workqueue
+    thread, and waits for the scheduler to run it (milliseconds per call on a loaded machine).
+    """
     pool = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
     n = 1 if samples < MIN_PARALLEL_SAMPLES else max(1, min(torch.get_num_threads(), pool))
-    if numba.get_num_threads() != n:
+    if n > 1 and numba.get_num_threads() != n:
         numba.set_num_threads(n)
+    return n

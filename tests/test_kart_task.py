@@ -88,7 +88,7 @@ def test_the_kernels_arctangent_is_libms_to_one_ulp():
 def test_the_cost_kernel_runs_on_torchs_thread_count_with_the_same_result():
     import numba
 
-    from smppi_gym.parallel import MIN_PARALLEL_SAMPLES
+    from smppi_gym.parallel import MIN_PARALLEL_SAMPLES, threads_for
 
     cost = KartCost(make_track(), dtype=torch.float32)
     k = MIN_PARALLEL_SAMPLES
@@ -99,9 +99,11 @@ def test_the_cost_kernel_runs_on_torchs_thread_count_with_the_same_result():
         for threads in (1, 2):
             torch.set_num_threads(threads)
             results.append(cost(states, torch.zeros(k, 2), 3))
-            assert numba.get_num_threads() == min(threads, numba.config.NUMBA_NUM_THREADS)
-            cost(states[: k - 1], torch.zeros(k - 1, 2), 3)
-            assert numba.get_num_threads() == 1  # too few samples to wake a second thread
+            expected = min(threads, numba.config.NUMBA_NUM_THREADS)
+            assert threads_for(k) == expected
+            assert threads_for(k - 1) == 1  # too few samples to wake a second thread
+            if expected > 1:
+                assert numba.get_num_threads() == expected
     finally:
         torch.set_num_threads(before)
     assert torch.equal(results[0], results[1])

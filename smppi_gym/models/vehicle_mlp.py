@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from smppi_gym.parallel import match_torch_threads
+from smppi_gym.parallel import threads_for
 from smppi_gym.weight_files import (
     check_finite_tensors,
     file_sha256,
@@ -351,8 +351,9 @@ class LearnedVehicleModel:
             frame_np, delta_np = frame.numpy(), delta.numpy()
             # In the frame's dtype, as the tensor ops take their scalars.
             factors = np.array([0.5, dt, 0.5 * dt], dtype=frame_np.dtype)
-            match_torch_threads(frame.shape[1])
-            return lambda: _pose_step_into(frame_np, delta_np, factors)
+            parallel = threads_for(frame.shape[1]) > 1
+            kernel = _pose_step_into_parallel if parallel else _pose_step_into
+            return lambda: kernel(frame_np, delta_np, factors)
         pose, vel = frame[:POSE_DIM], frame[POSE_DIM:]
         mid = torch.empty_like(delta)
         psi_mid, cos, sin, tmp = delta.new_empty((4, delta.shape[1])).unbind(0)
@@ -373,26 +374,38 @@ class LearnedVehicleModel:
         return step_pose
 
 
-@numba.njit(cache=True, parallel=True)
-def _pose_step_into(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
-    """:meth:`LearnedVehicleModel.step`'s pose and velocity update on ``frame`` ``(6, K)`` in
-    place, from ``delta`` ``(3, K)``, with ``factors`` = ``[0.5, dt, dt / 2]`` in the frame's
-    dtype, in the order of the tensor ops (float64 agrees with them to the last bits, float32
-    to its rounding: the sine and cosine are libm's, not torch's); the samples are split over
-    numba's threads (:func:`~smppi_gym.parallel.match_torch_threads`)."""
+@numba.njit(cache=True, inline="always")
+def _pose_step_at(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray, k: int) -> None:
+    """:meth:`LearnedVehicleModel.step`'s pose and velocity update of sample ``k`` of ``frame``
+    ``(6, K)`` in place, from ``delta`` ``(3, K)``, with ``factors`` = ``[0.5, dt, dt / 2]`` in
+    the frame's dtype, in the order of the tensor ops (float64 agrees with them to the last
+    bits, float32 to its rounding: the sine and cosine are libm's, not torch's)."""
     half, step, half_step = factors[0], factors[1], factors[2]
+    v_x = frame[3, k] + half * delta[0, k]
+    v_y = frame[4, k] + half * delta[1, k]
+    r = frame[5, k] + half * delta[2, k]
+    psi_mid = frame[2, k] + half_step * r
+    cos, sin = math.cos(psi_mid), math.sin(psi_mid)
+    frame[0, k] += (v_x * cos - v_y * sin) * step
+    frame[1, k] += (v_x * sin + v_y * cos) * step
+    frame[2, k] += r * step
+    frame[3, k] += delta[0, k]
+    frame[4, k] += delta[1, k]
+    frame[5, k] += delta[2, k]
+
+
+@numba.njit(cache=True)
+def _pose_step_into(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
+    """:func:`_pose_step_at` for every sample."""
+    for k in range(frame.shape[1]):
+        _pose_step_at(frame, delta, factors, k)
+
+
+@numba.njit(cache=True, parallel=True)
+def _pose_step_into_parallel(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
+    """:func:`_pose_step_into` with the samples split over numba's threads."""
     for k in numba.prange(frame.shape[1]):
-        v_x = frame[3, k] + half * delta[0, k]
-        v_y = frame[4, k] + half * delta[1, k]
-        r = frame[5, k] + half * delta[2, k]
-        psi_mid = frame[2, k] + half_step * r
-        cos, sin = math.cos(psi_mid), math.sin(psi_mid)
-        frame[0, k] += (v_x * cos - v_y * sin) * step
-        frame[1, k] += (v_x * sin + v_y * cos) * step
-        frame[2, k] += r * step
-        frame[3, k] += delta[0, k]
-        frame[4, k] += delta[1, k]
-        frame[5, k] += delta[2, k]
+        _pose_step_at(frame, delta, factors, k)
 
 
 def augment_layers(

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from smppi_gym.envs.kart.track import Course, signed_distance_at
-from smppi_gym.parallel import match_torch_threads
+from smppi_gym.parallel import threads_for
 
 
 @dataclass(frozen=True)
@@ -79,12 +79,17 @@ class KartCost:
     def __call__(self, states: torch.Tensor, actions: torch.Tensor, t: int) -> torch.Tensor:
         if not self._fused or states.requires_grad:
             return self.cost_tensor(states, t)
-        w = self.weights
         out = torch.empty(states.shape[0], dtype=states.dtype)
-        match_torch_threads(states.shape[0])
-        _kart_cost_into(
-            states.detach().numpy(),
-            out.numpy(),
+        parallel = threads_for(states.shape[0]) > 1
+        kernel = _kart_cost_into_parallel if parallel else _kart_cost_into
+        kernel(states.detach().numpy(), out.numpy(), self._params(t))
+        return out
+
+    def _params(self, t: int) -> tuple[Any, ...]:
+        """The kernel's constants at horizon index ``t``: alpha_track * discount^t * penalty,
+        the map (sdf, origin x and y, resolution, open area), v_ref and the other weights."""
+        w = self.weights
+        return (
             w.track * w.track_discount**t * w.track_penalty,
             self._sdf,
             *self._origin,
@@ -97,7 +102,6 @@ class KartCost:
             w.slip_penalty,
             w.min_speed,
         )
-        return out
 
     def cost_tensor(self, states: torch.Tensor, t: int) -> torch.Tensor:
         """The cost in tensor ops (any device; the CPU's compiled pass computes the same)."""
@@ -150,35 +154,34 @@ def _atan(x: float) -> float:
     return -y if x < 0.0 else y
 
 
+@numba.njit(cache=True, inline="always")
+def _kart_cost_of(states: np.ndarray, k: int, params: tuple[Any, ...]) -> float:
+    """:meth:`KartCost.cost_tensor` of row ``k`` of ``states`` ``(K, n >= 6)``; ``params``:
+    see :meth:`KartCost._params`."""
+    track_weight, sdf, x0, y0, resolution, open_area = params[:6]
+    v_ref, speed_weight, slip_weight, slip_limit, slip_penalty, min_speed = params[6:]
+    x, y, v_x, v_y = states[k, 0], states[k, 1], states[k, 3], states[k, 4]
+    off = False
+    if not open_area:
+        off = signed_distance_at(x, y, sdf, x0, y0, resolution) > 0.0
+    sigma = -_atan(v_y / max(abs(v_x), min_speed))
+    slip = sigma * sigma + (slip_penalty if abs(sigma) > slip_limit else 0.0)
+    speed = (v_x - v_ref) * (v_x - v_ref)
+    return (track_weight if off else 0.0) + speed_weight * speed + slip_weight * slip
+
+
+@numba.njit(cache=True)
+def _kart_cost_into(states: np.ndarray, out: np.ndarray, params: tuple[Any, ...]) -> None:
+    """The cost of each row of ``states`` ``(K, n >= 6)`` into ``out`` ``(K,)``."""
+    for k in range(states.shape[0]):
+        out[k] = _kart_cost_of(states, k, params)
+
+
 @numba.njit(cache=True, parallel=True)
-def _kart_cost_into(
-    states: np.ndarray,
-    out: np.ndarray,
-    track_weight: float,
-    sdf: np.ndarray,
-    x0: float,
-    y0: float,
-    resolution: float,
-    open_area: bool,
-    v_ref: float,
-    speed_weight: float,
-    slip_weight: float,
-    slip_limit: float,
-    slip_penalty: float,
-    min_speed: float,
-) -> None:
-    """:meth:`KartCost.cost_tensor` for each row of ``states`` ``(K, n >= 6)`` into ``out``
-    ``(K,)``; ``track_weight`` is alpha_track * discount^t * penalty. The samples are split
-    over numba's threads (:func:`~smppi_gym.parallel.match_torch_threads`)."""
+def _kart_cost_into_parallel(states: np.ndarray, out: np.ndarray, params: tuple[Any, ...]) -> None:
+    """:func:`_kart_cost_into` with the rows split over numba's threads."""
     for k in numba.prange(states.shape[0]):
-        x, y, v_x, v_y = states[k, 0], states[k, 1], states[k, 3], states[k, 4]
-        off = False
-        if not open_area:
-            off = signed_distance_at(x, y, sdf, x0, y0, resolution) > 0.0
-        sigma = -_atan(v_y / max(abs(v_x), min_speed))
-        slip = sigma * sigma + (slip_penalty if abs(sigma) > slip_limit else 0.0)
-        speed = (v_x - v_ref) * (v_x - v_ref)
-        out[k] = (track_weight if off else 0.0) + speed_weight * speed + slip_weight * slip
+        out[k] = _kart_cost_of(states, k, params)
 
 
 class KartHistoryTask:
