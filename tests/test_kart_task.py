@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from smppi_gym.envs.kart.task import KartCost, KartCostWeights, KartHistoryTask
+from smppi_gym.envs.kart.task import KartCost, KartCostWeights, KartHistoryTask, _atan
 from smppi_gym.envs.kart.track import make_track
 
 
@@ -98,3 +98,37 @@ def test_track_margin_penalises_states_that_close_to_the_edge_in_both_paths():
 def test_track_margin_outside_the_half_width_is_refused(value):
     with pytest.raises(ValueError, match="track_margin"):
         KartCost(make_track(), KartCostWeights(track_margin=value))
+
+
+def test_the_kernels_arctangent_is_libms_to_one_ulp():
+    rng = np.random.default_rng(0)
+    special = [0.0, -0.0, 0.66, -0.66, 2.414213562373095, 1e-300, 1e300, np.inf, -np.inf]
+    xs = np.concatenate([rng.normal(0.0, s, 20000) for s in (0.01, 0.5, 2.0, 1e4)] + [special])
+    ours = np.array([_atan(float(x)) for x in xs])
+    np.testing.assert_allclose(ours, np.arctan(xs), rtol=2.3e-16, atol=0.0)
+    assert np.isnan(_atan(float("nan")))
+
+
+def test_the_cost_kernel_runs_on_torchs_thread_count_with_the_same_result():
+    import numba
+
+    from smppi_gym.parallel import MIN_PARALLEL_SAMPLES, threads_for
+
+    cost = KartCost(make_track(), dtype=torch.float32)
+    k = MIN_PARALLEL_SAMPLES
+    states = torch.randn(k, 6, generator=torch.Generator().manual_seed(1)) * 20.0
+    before = torch.get_num_threads()
+    try:
+        results = []
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            results.append(cost(states, torch.zeros(k, 2), 3))
+            expected = min(threads, numba.config.NUMBA_NUM_THREADS)
+            assert threads_for(k) == expected
+            assert threads_for(k - 1) == 1  # too few samples to wake a second thread
+            if expected > 1:
+                assert numba.get_num_threads() == expected
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(results[0], results[1])
+    torch.testing.assert_close(results[0], cost.cost_tensor(states, 3), rtol=1e-5, atol=1e-3)
