@@ -80,6 +80,8 @@ def _kart_study(args: argparse.Namespace) -> int:
         size = dataclasses.replace(size, laps=args.laps)
     if args.steps is not None:
         size = dataclasses.replace(size, steps=args.steps)
+    if args.track_margin:
+        size = dataclasses.replace(size, track_margin=args.track_margin)
     seeds = args.seeds or ([0] if args.quick else None)
     out = Path(args.out)
     start = time.perf_counter()
@@ -367,6 +369,13 @@ def _add_kart_study(sub: Any) -> None:
     k.add_argument("--steps", type=int, help="override the steps per episode (default 6000)")
     k.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
     k.add_argument("--backend", default="local", choices=["local", "ray"])
+    k.add_argument(
+        "--track-margin",
+        type=float,
+        default=0.0,
+        help="beyond the paper: every MPC row's cost counts a state this many m inside the "
+        "edge as off the track (default 0, the paper's cost)",
+    )
     k.add_argument("--out", default="runs/kart_study", help="output folder")
     k.add_argument(
         "--quick", action="store_true", help="smoke run: 1 seed, 150 steps, K = 64, T = 10"

@@ -84,6 +84,18 @@ def test_appendix_sets_v_ref_on_cost_initial_action_and_driver():
         study.agent_updates("mppi", "analytic", "validation", study.StudySize())
 
 
+def test_track_margin_reaches_every_mpc_cost_and_keeps_its_episodes_apart():
+    size = study.StudySize(track_margin=1.0)
+    preset = study.study_preset("validation", size)
+    plain = study.make_specs(preset, ["smppi", "sac"], ["learned"], "validation", study.StudySize())
+    margin = study.make_specs(preset, ["smppi", "sac"], ["learned"], "validation", size)
+    assert {s.episode_id for s in plain}.isdisjoint({s.episode_id for s in margin})
+    smppi = [s for s in margin if s.agent == "smppi"]
+    assert smppi and all(s.table_updates["cost"]["track_margin"] == 1.0 for s in smppi)
+    assert all("track_margin" not in s.table_updates.get("cost", {}) for s in plain)
+    assert all(s.table_updates == {} for s in margin if s.agent == "sac")
+
+
 def _row(laps=0, resets=0, lap_time=math.nan, progress=0.0):
     return {"laps": laps, "resets": resets, "lap_time_mean_s": lap_time, "progress_m": progress}
 

@@ -69,14 +69,19 @@ TUNING_SCORE = (
 
 @dataclass(frozen=True)
 class StudySize:
-    """How big the study's episodes are. ``None`` keeps the preset's value (for ``num_samples``:
-    the preset's K, :data:`ORACLE_SAMPLES` for the oracle rows)."""
+    """How big the study's episodes are, and the one protocol knob beyond the paper.
+
+    ``None`` keeps the preset's value (for ``num_samples``: the preset's K,
+    :data:`ORACLE_SAMPLES` for the oracle rows). ``track_margin`` (m) is the kart cost's
+    ``track_margin`` for every MPC row: 0 is the paper's binary edge; a margin keeps the plans
+    that far inside the edge (``--track-margin``; its episodes are kept apart by a tag)."""
 
     laps: int = 5
     steps: int | None = None
     num_samples: int | None = None
     horizon: int | None = None
     tuning_steps: int | None = None
+    track_margin: float = 0.0
 
 
 QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60)
@@ -149,7 +154,10 @@ def agent_updates(
         if key in base:
             config[key] = [float(base[key][0]), v_ref]
     config.update(config_overrides or {})
-    updates: dict[str, Any] = {"model": model, "config": config, "cost": {"v_ref": v_ref}}
+    cost: dict[str, Any] = {"v_ref": v_ref}
+    if size.track_margin:
+        cost["track_margin"] = float(size.track_margin)
+    updates: dict[str, Any] = {"model": model, "config": config, "cost": cost}
     if model == "oracle":
         updates["env_kwargs"] = {"observation": "full"}
     return updates
@@ -168,6 +176,8 @@ def make_specs(
     """Runner specs for method x model x seed (the baselines once, without a model);
     ``overrides["model/method"]`` are controller-config overrides (grid point or tuned)."""
     specs: list[EpisodeSpec] = []
+    if size.track_margin:
+        tag = f"__margin{size.track_margin:g}" + tag
     for method in methods:
         for model in models if is_mpc(method) else ("none",):
             extra = (overrides or {}).get(f"{model}/{method}")
@@ -369,6 +379,7 @@ def run_study(
     title = (
         f"KartTrack {scenario} friction, {size.laps} laps, {preset.steps} steps, seeds "
         f"{list(preset.seeds)}{' (tuned)' if overrides else ' (preset settings)'}"
+        + (f", MPC cost track margin {size.track_margin:g} m" if size.track_margin else "")
     )
     table = markdown_table(rows, title)
     if failures:
