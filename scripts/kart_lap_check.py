@@ -1,0 +1,84 @@
+"""One KartTrack lap of an MPC agent preset, with the resets and the corner of each.
+
+The diagnostic behind docs/kart_study.md ("Why the learned-model MPC leaves the track"):
+
+    python scripts/kart_lap_check.py --agent smppi --scenario validation --seed 0
+    python scripts/kart_lap_check.py --agent smppi --integration unbounded --track-margin 1
+
+``--integration unbounded`` swaps in, for this process only, the first round's reading of
+SMPPI's cumulative integration (``clamp(a_{-1} + cumsum(V) dt)``, the unclipped noise in the
+update, the plan integrated the same way), which winds up past the action bounds (issue #9);
+it is here to compare against, not offered by the package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import torch
+
+import smppi_gym  # noqa: F401  (registers the envs)
+from smppi_gym.agents.factory import make_mpc_agent
+from smppi_gym.control import bounds
+from smppi_gym.presets import load_agent_preset
+
+KART_ID = "smppi_gym/KartTrack-v0"
+SCENARIOS = {
+    "validation": {"scenario": "validation"},
+    # envs/kart_tuning.toml's friction
+    "tuning": {"scenario": "custom", "corner_mu": [0.7, 0.9, 0.6, 1.0, 0.8, 0.5], "base_mu": 0.85},
+}
+
+
+class UnboundedCumulative(bounds.Cumulative):
+    """The first round's cumulative reading: clamp after the cumsum, noise not clipped."""
+
+    def samples(self, derivs, plan_u, plan_a, start):  # type: ignore[no-untyped-def]
+        actions = self.box.clamp_(torch.cumsum(derivs, dim=-2).mul_(self.dt).add_(start))
+        return actions, torch.sub(derivs, plan_u, out=self._eps)
+
+    def plan(self, plan_u, plan_a, start):  # type: ignore[no-untyped-def]
+        return plan_u, self.box.clamp_(torch.cumsum(plan_u, dim=-2).mul_(self.dt).add_(start))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--agent", default="smppi", help="an MPC agent preset")
+    parser.add_argument("--scenario", default="validation", choices=sorted(SCENARIOS))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=1100)
+    parser.add_argument("--integration", default="bounded", choices=["bounded", "unbounded"])
+    parser.add_argument("--track-margin", type=float, default=0.0, help="cost.track_margin (m)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if args.integration == "unbounded":
+        bounds.Cumulative = UnboundedCumulative  # type: ignore[misc]
+    _, table = load_agent_preset(args.agent, KART_ID)
+    if args.track_margin:
+        table = {**table, "cost": {**table.get("cost", {}), "track_margin": args.track_margin}}
+    kwargs = {**SCENARIOS[args.scenario], "n_laps": 1}
+    agent = make_mpc_agent(KART_ID, table, name=args.agent, env_kwargs=kwargs)
+    env = gym.make(KART_ID, **kwargs, max_episode_steps=args.steps)
+    obs, info = env.reset(seed=args.seed)
+    agent.reset(seed=args.seed)
+    corners: list[int] = []
+    start, steps_run = time.perf_counter(), 0
+    while steps_run < args.steps:
+        steps_run += 1
+        corner = int(info["corner"])
+        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        if info["off_track"]:
+            corners.append(corner)
+        if terminated or truncated:
+            break
+    summary = {**vars(args), "resets": len(corners), "reset_corners": corners}
+    summary |= {"laps": int(info["lap"]), "steps_run": steps_run}
+    summary["wall_s"] = round(time.perf_counter() - start)
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
