@@ -213,7 +213,7 @@ def _train_model(args: argparse.Namespace) -> int:
     import torch
 
     from smppi_gym.models.vehicle_mlp import TrainingConfig
-    from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS, run_training
+    from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS, FRICTION_WEIGHTS, run_training
 
     torch.set_num_threads(args.threads)
     data = Path(args.data)
@@ -224,11 +224,12 @@ def _train_model(args: argparse.Namespace) -> int:
         args.out,
         histories=args.history,
         config=TrainingConfig(epochs=args.epochs, seed=args.seed),
-        ship_to=DEFAULT_WEIGHTS if args.ship else None,
+        ship_to=(FRICTION_WEIGHTS if args.friction else DEFAULT_WEIGHTS) if args.ship else None,
+        friction=args.friction,
     )
     print(report)
     print(
-        f"wrote {args.out}/report.md, report.json, predictions.png and vehicle_mlp.pt/.json "
+        f"wrote {args.out}/report.md, report.json, predictions.png and the weights "
         f"in {time.perf_counter() - start:.0f} s"
     )
     return 0
@@ -440,6 +441,12 @@ def _add_train_model(sub: Any) -> None:
     m.add_argument("--data", default="data", help="folder written by collect-data")
     m.add_argument("--out", default="runs/vehicle_model", help="output folder")
     m.add_argument("--history", nargs="+", type=int, default=[1, 2, 4, 8], help="values of h")
+    m.add_argument(
+        "--friction",
+        action="store_true",
+        help="beyond the paper: the net also reads the road friction (h chosen on the test "
+        "split; --ship writes vehicle_mlp_mu)",
+    )
     _add_model_training_flags(m, "also overwrite the weights shipped in the package")
     m.set_defaults(func=_train_model)
 

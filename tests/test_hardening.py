@@ -88,13 +88,19 @@ def saved_vehicle_model(tmp_path: Path) -> Path:
 
 
 def test_shipped_metadata_holds_the_sha256_of_the_shipped_weights():
-    for weights in (DEFAULT_WEIGHTS, *sorted(SHIPPED_POLICY.parent.glob("*.pt"))):
+    shipped = (
+        *sorted(DEFAULT_WEIGHTS.parent.glob("*.pt")),
+        *sorted(SHIPPED_POLICY.parent.glob("*.pt")),
+    )
+    assert len(shipped) >= 4  # the vehicle models (default, paper, friction-aware) and a policy
+    for weights in shipped:
         assert json.loads(weights.with_suffix(".json").read_text())["weights_sha256"] == sha256(
             weights
         )
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # checked, so no "cannot be checked" warning
         load_model(DEFAULT_WEIGHTS)
+        load_model(DEFAULT_WEIGHTS.with_name("vehicle_mlp_mu.pt"), friction_input=True)
         SB3Agent.load(SHIPPED_POLICY)
 
 

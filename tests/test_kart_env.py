@@ -24,8 +24,8 @@ from smppi_gym.envs.kart.track import friction_profile, make_track, unwrap_s
 from smppi_gym.envs.kart.vector import KartTrackVectorEnv
 
 ENV_ID = "smppi_gym/KartTrack-v0"
-MODES = ("paper", "track", "full")
-OBS_SIZE = {"paper": 6, "track": 15, "full": 10}
+MODES = ("paper", "track", "full", "paper_mu")
+OBS_SIZE = {"paper": 6, "track": 15, "full": 10, "paper_mu": 10}
 
 
 def _only_box_warnings(caught: list[warnings.WarningMessage]) -> list[str]:
@@ -108,6 +108,16 @@ def test_track_observation_features():
     np.testing.assert_array_equal(obs[13:], [0.0, 0.0])
     obs, *_ = env.step(np.array([2.0, 3.0]))
     np.testing.assert_allclose(obs[13:], [2.0, 3.0])
+
+
+def test_paper_mu_observation_is_the_paper_state_then_the_friction_ahead():
+    envs = {m: KartTrackEnv(observation=m) for m in ("paper", "track", "paper_mu")}
+    obs = {m: e.reset(options={"s": 10.0})[0] for m, e in envs.items()}
+    for _ in range(25):  # through the start of C1 (30 m), where the friction ahead changes
+        obs = {m: e.step(np.array([0.0, 12.0]))[0] for m, e in envs.items()}
+    np.testing.assert_array_equal(obs["paper_mu"][:6], obs["paper"])
+    np.testing.assert_array_equal(obs["paper_mu"][6:], obs["track"][9:13])
+    assert len(set(obs["paper_mu"][6:].tolist())) > 1
 
 
 def test_seeded_determinism():

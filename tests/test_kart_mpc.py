@@ -25,9 +25,14 @@ MODEL_ENV_KWARGS = {"learned": {}, "oracle": {"observation": "full"}}
 def kart_agent(name, model="learned", cost=None, env_kwargs=None):
     _, table = load_agent_preset(name, KART_ID)
     table = dict(table, model=model)
+    if model == "oracle":  # the friction-aware presets' weights and observation are the learned's
+        table.pop("model_options", None)
+        table.pop("env_kwargs", None)
     if cost is not None:
         table["cost"] = cost
-    kwargs = dict(ENV_KWARGS, **MODEL_ENV_KWARGS[model]) if env_kwargs is None else env_kwargs
+    if env_kwargs is None:
+        env_kwargs = dict(ENV_KWARGS, **table.get("env_kwargs", {}), **MODEL_ENV_KWARGS[model])
+    kwargs = env_kwargs
     return make_mpc_agent(KART_ID, table, name=name, overrides=SMALL, env_kwargs=kwargs), kwargs
 
 
@@ -207,3 +212,22 @@ def test_model_options_choose_the_weights_and_reject_what_does_not_apply(tmp_pat
             dict(table, model_options={"weights": str(tmp_path / "missing.pt")}),
             overrides=SMALL,
         )
+
+
+@pytest.mark.parametrize("name", ["smppi_mu", "mppi_mu"])
+def test_friction_aware_presets_plan_from_the_friction_ahead(name):
+    """The ``_mu`` presets load the friction-aware weights (their JSON says so), plan from the
+    ``paper_mu`` observation, and the planning state ends in its four friction values and a zero
+    distance; without that observation the factory names the one it needs."""
+    agent, kwargs = kart_agent(name)
+    assert kwargs["observation"] == "paper_mu"
+    assert agent.task.friction and agent.task.observation_shape == (10,)
+    env = gym.make(KART_ID, **kwargs)
+    obs, info = env.reset(seed=0)
+    state = agent.task.state_from(obs, info)
+    np.testing.assert_allclose(state[-5:-1], obs[6:10], rtol=1e-6)
+    assert state[-1] == 0.0
+    with pytest.raises(ValueError, match=r"plans from the 'paper_mu' observation.*paper_mu"):
+        kart_agent(name, env_kwargs=ENV_KWARGS)
+    with pytest.raises(ValueError, match=r"plans from the 'paper' observation"):
+        kart_agent("smppi", env_kwargs=dict(ENV_KWARGS, observation="paper_mu"))

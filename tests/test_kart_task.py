@@ -98,3 +98,15 @@ def test_track_margin_penalises_states_that_close_to_the_edge_in_both_paths():
 def test_track_margin_outside_the_half_width_is_refused(value):
     with pytest.raises(ValueError, match="track_margin"):
         KartCost(make_track(), KartCostWeights(track_margin=value))
+
+
+def test_friction_task_carries_the_friction_ahead_and_a_zero_distance():
+    task = KartHistoryTask(history=2, friction=True)
+    assert task.observation_shape == (10,)
+    obs = np.array([5.0, 0.1, 0.01, 1.0, 2.0, 0.3, 0.45, 0.8, 0.8, 0.95])
+    state = task.state_from(obs)
+    np.testing.assert_allclose(state[:6], [1.0, 2.0, 0.3, 5.0, 0.1, 0.01])
+    np.testing.assert_allclose(state[6:11], [5.0, 0.1, 0.01, 0.0, 5.0])  # the filler pair
+    np.testing.assert_allclose(state[11:], [0.45, 0.8, 0.8, 0.95, 0.0])
+    with pytest.raises(ValueError, match="paper_mu observation"):
+        task.state_from(obs[:6])

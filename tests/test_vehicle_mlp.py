@@ -5,11 +5,14 @@ import numpy as np
 import pytest
 import torch
 
+from smppi_gym.envs.kart.spaces import LOOKAHEAD
 from smppi_gym.models.vehicle_mlp import (
+    FRICTION_LOOKAHEAD,
     LearnedVehicleModel,
     ModelMetadata,
     TrainingConfig,
     VehicleMLP,
+    friction_along_path,
     load_model,
     make_windows,
     save_model,
@@ -17,8 +20,9 @@ from smppi_gym.models.vehicle_mlp import (
 )
 
 
-def metadata(h=2, plant="abc"):
+def metadata(h=2, plant="abc", friction=False):
     return ModelMetadata(
+        friction_input=friction,
         history=h,
         state_dim=3,
         action_dim=2,
@@ -194,5 +198,109 @@ def test_weights_for_another_h_are_rejected(tmp_path):
     (tmp_path / "m.json").write_text(json.dumps(meta))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(ValueError, match="do not match h=2"):
+        with pytest.raises(ValueError, match=r"take 20 inputs.*h=2, friction_input=False.*10"):
             load_model(tmp_path / "m")
+
+
+def friction_net(history):
+    torch.manual_seed(history)
+    net = VehicleMLP(history=history, friction=True).double()
+    n = net.input_size
+    net.set_normalisation(torch.randn(80, n).double() * 2, torch.randn(80, 3).double())
+    return net
+
+
+def test_friction_along_the_path_interpolates_the_four_values_by_hand():
+    assert FRICTION_LOOKAHEAD == LOOKAHEAD  # the observation's points are the model's
+    ahead = torch.tensor([[0.9, 0.5, 0.5, 0.7]], dtype=torch.float64).expand(6, -1)
+    d = torch.tensor([0.0, 5.0, 15.0, 30.0, 40.0, 55.0], dtype=torch.float64)
+    # 0 m: 0.9; 5 m: halfway 0.9 -> 0.5; 15 m: flat 0.5; 30 m: halfway 0.5 -> 0.7; then held
+    expected = torch.tensor([0.9, 0.7, 0.5, 0.6, 0.7, 0.7], dtype=torch.float64)
+    torch.testing.assert_close(friction_along_path(ahead, d), expected)
+
+
+def test_friction_windows_read_the_step_friction_and_the_net_widens_by_one():
+    states = np.arange(12, dtype=float).reshape(4, 3)
+    actions = 100 + np.arange(6, dtype=float).reshape(3, 2)
+    mu = np.array([0.4, 0.5, 0.6, 0.7])
+    inputs, _ = make_windows(states, actions, history=2, mu=mu)
+    np.testing.assert_array_equal(inputs[:, -1], [0.5, 0.6])  # mu at each window's last state
+    np.testing.assert_array_equal(inputs[:, :-1], make_windows(states, actions, 2)[0])
+    assert VehicleMLP(history=2, friction=True).input_size == 11
+    with pytest.raises(ValueError, match="one value per state"):
+        make_windows(states, actions, 2, mu=mu[:3])
+    with pytest.raises(ValueError, match="11 columns"):
+        train_mlp(inputs[:, :-1], np.zeros((2, 3)), 2, friction=True)
+
+
+@pytest.mark.parametrize("history", [1, 3])
+def test_friction_fused_rollout_agrees_with_the_tensor_steps(history):
+    """The fused rollout (friction written into the pair buffer, the distance accumulated in
+    place) and T calls of ``step`` (the tensor form) give the same costs, states and totals, on
+    a road whose friction changes along the look-ahead; the friction does change the result."""
+    model = LearnedVehicleModel(friction_net(history), dtype=torch.float64)
+    rng = np.random.default_rng(history)
+    state = torch.as_tensor(rng.normal(size=model.state_size))
+    state[3] = 12.0  # v_x: 4.8 m per 4 steps, so the path crosses look-ahead points
+    state[-5:] = torch.tensor([0.95, 0.45, 0.8, 0.6, 3.0], dtype=torch.float64)
+    actions = torch.as_tensor(rng.normal(size=(7, 4, 2)))
+    seen: dict[str, list[torch.Tensor]] = {"step": [], "rollout": []}
+
+    def cost_for(key):
+        def running(states, acts, t):
+            seen[key].append(states[:, :6].clone())
+            return states[:, 4] ** 2 + t * states[:, 5] + acts[:, 0]
+
+        return running
+
+    finals = []
+
+    def terminal(states):
+        finals.append(states.clone())
+        return states.sum(dim=1)
+
+    x, expected = state.expand(7, -1), torch.zeros(7, dtype=torch.float64)
+    for t in range(4):
+        x = model.step(x, actions[:, t])
+        expected += cost_for("step")(x, actions[:, t], t)
+    expected += terminal(x)
+    total = model.rollout(state, actions, cost_for("rollout"), terminal)
+    torch.testing.assert_close(total, expected, rtol=1e-12, atol=1e-12)
+    for a, b in zip(seen["step"], seen["rollout"], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(finals[0], finals[1], rtol=1e-12, atol=1e-12)
+    flat = state.clone()
+    flat[-5:-1] = 0.95
+    assert not torch.allclose(model.rollout(flat, actions, cost_for("rollout")), total)
+
+
+def test_friction_model_steps_the_distance_and_reads_the_interpolated_friction():
+    net = friction_net(2)
+    model = LearnedVehicleModel(net, dtype=torch.float64)
+    assert model.state_size == 6 + 5 + 5
+    state = torch.zeros(1, model.state_size, dtype=torch.float64)
+    state[0, 3] = 10.0
+    state[0, -5:] = torch.tensor([0.9, 0.5, 0.5, 0.7, 5.0])
+    action = torch.tensor([[0.5, 11.0]], dtype=torch.float64)
+    nxt = model.step(state, action)
+    assert nxt[0, -1].item() == pytest.approx(5.0 + 10.0 * 0.1)  # d + v_x dt
+    torch.testing.assert_close(nxt[0, -5:-1], state[0, -5:-1])
+    features = torch.cat((state[:, 6:11], state[:, 3:6], action, torch.tensor([[0.7]])), dim=1)
+    torch.testing.assert_close(nxt[0, 3:6] - state[0, 3:6], net(features)[0])
+
+
+def test_a_model_file_with_a_mismatched_input_size_is_refused(tmp_path):
+    save_model(friction_net(2).float(), tmp_path / "m", metadata(friction=True))
+    _, meta = load_model(tmp_path / "m", friction_input=True)
+    assert meta.friction_input
+    with pytest.raises(ValueError, match="friction_input=True, expected friction_input=False"):
+        load_model(tmp_path / "m", friction_input=False)
+    raw = json.loads((tmp_path / "m.json").read_text())
+    (tmp_path / "m.json").write_text(json.dumps(raw | {"friction_input": False}))
+    with pytest.raises(ValueError, match=r"take 11 inputs.*friction_input=False\) means 10"):
+        load_model(tmp_path / "m")
+    with pytest.raises(ValueError, match="friction_input=True but the net has friction=False"):
+        save_model(VehicleMLP(history=2), tmp_path / "n", metadata(friction=True))
+    (tmp_path / "m.json").write_text(json.dumps(raw | {"friction_input": "yes"}))
+    with pytest.raises(ValueError, match="friction_input must be true or false"):
+        load_model(tmp_path / "m")

@@ -13,6 +13,16 @@ As a controller's dynamics model (:class:`LearnedVehicleModel`) the planning sta
 so the history travels with each of the K samples; the pose is integrated from the predicted
 velocities (midpoint rule), so a cost map can be looked up along the rollout.
 
+Beyond the paper, a *friction-aware* variant (``friction=True``, the shipped
+``vehicle_mlp_mu``) also reads the road friction mu of the current step, one input after the
+pairs: the plant uses the friction under the car at the step's start for the whole step, so the
+step's mu is what the change depends on, and older steps' mu add nothing the history does not
+already carry. Its planning state ends in the friction at the four look-ahead points of
+:data:`~smppi_gym.envs.kart.spaces.LOOKAHEAD` (from the ``paper_mu`` observation) and the
+distance travelled since the plan's start, ``d``; each step reads
+``mu_t = interp(LOOKAHEAD, ahead, d_t)`` (linear, held beyond 40 m) and advances
+``d_{t+1} = d_t + v_x,t dt`` (:func:`friction_along_path`).
+
 Files: ``<name>.pt`` holds the ``state_dict`` (loaded with ``weights_only=True``) and
 ``<name>.json`` the metadata (h, sizes, normalisation, data and plant hashes, error table, and
 ``weights_sha256``, the sha256 of the ``.pt`` file's bytes: see :mod:`smppi_gym.weight_files`).
@@ -43,23 +53,37 @@ STATE_DIM = 3
 ACTION_DIM = 2
 POSE_DIM = 3
 FORMAT_VERSION = 1
+FRICTION_LOOKAHEAD = (0.0, 10.0, 20.0, 40.0)
+"""m along the path: where the friction-aware planning state's four friction values lie (the
+kart observation's ``LOOKAHEAD``; a test holds the two equal, the models layer cannot import
+the envs')."""
+FRICTION_STATE = len(FRICTION_LOOKAHEAD) + 1
+"""Entries the friction-aware planning state adds: the friction ahead and the distance."""
 NORMALISATION_BUFFERS = ("input_mean", "input_std", "output_mean", "output_std")
 
 
 class VehicleMLP(nn.Module):
-    """``(B, (|x| + |a|) h)`` raw features -> ``(B, |x|)`` raw state change (normalised inside)."""
+    """``(B, (|x| + |a|) h [+ 1])`` raw features -> ``(B, |x|)`` raw state change (normalised
+    inside); ``friction``: the last feature is the step's road friction mu."""
 
     input_mean: torch.Tensor
     input_std: torch.Tensor
     output_mean: torch.Tensor
     output_std: torch.Tensor
 
-    def __init__(self, history: int, state_dim: int = STATE_DIM, action_dim: int = ACTION_DIM):
+    def __init__(
+        self,
+        history: int,
+        state_dim: int = STATE_DIM,
+        action_dim: int = ACTION_DIM,
+        friction: bool = False,
+    ):
         super().__init__()
         if history < 1:
             raise ValueError(f"history (h) must be >= 1, got {history}")
         self.history, self.state_dim, self.action_dim = history, state_dim, action_dim
-        n = (state_dim + action_dim) * history
+        self.friction = bool(friction)
+        n = self.input_size
         self.net = nn.Sequential(
             nn.Linear(n, 2 * n),
             nn.ReLU(),
@@ -77,7 +101,7 @@ class VehicleMLP(nn.Module):
 
     @property
     def input_size(self) -> int:
-        return (self.state_dim + self.action_dim) * self.history
+        return (self.state_dim + self.action_dim) * self.history + int(self.friction)
 
     def set_normalisation(self, inputs: torch.Tensor, targets: torch.Tensor) -> None:
         """Store mean and std of raw ``inputs`` ``(N, n)`` and ``targets`` ``(N, |x|)``."""
@@ -94,7 +118,7 @@ class VehicleMLP(nn.Module):
 
 
 def make_windows(
-    states: np.ndarray, actions: np.ndarray, history: int
+    states: np.ndarray, actions: np.ndarray, history: int, mu: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Training pairs from one trajectory.
 
@@ -102,22 +126,30 @@ def make_windows(
         states: ``(N + 1, 3)`` [v_x, v_y, r] at each step.
         actions: ``(N, 2)`` the action applied after each state.
         history: h.
+        mu: ``(N + 1,)`` the road friction under the car at each state, for a friction-aware
+            model (the window ending at ``t`` reads ``mu[t]``, the friction of its step).
 
     Returns:
-        inputs ``(N - h + 1, 5 h)`` (oldest pair first) and targets ``(N - h + 1, 3)``, the change
-        ``x_{t+1} - x_t`` for the window ending at ``t``.
+        inputs ``(N - h + 1, 5 h [+ 1])`` (oldest pair first, then ``mu``) and targets
+        ``(N - h + 1, 3)``, the change ``x_{t+1} - x_t`` for the window ending at ``t``.
     """
     states, actions = np.asarray(states, np.float64), np.asarray(actions, np.float64)
     if states.shape[0] != actions.shape[0] + 1:
         raise ValueError(
             f"states must have one row more than actions, got {states.shape} and {actions.shape}"
         )
+    if mu is not None and np.shape(mu) != (states.shape[0],):
+        raise ValueError(f"mu must have one value per state {states.shape[0]}, got {np.shape(mu)}")
     pairs = np.concatenate([states[:-1], actions], axis=1)
     n = pairs.shape[0] - history + 1
+    width = pairs.shape[1] * history + (mu is not None)
     if n <= 0:
-        return np.zeros((0, pairs.shape[1] * history)), np.zeros((0, states.shape[1]))
+        return np.zeros((0, width)), np.zeros((0, states.shape[1]))
     idx = np.arange(n)[:, None] + np.arange(history)[None, :]
     inputs = pairs[idx].reshape(n, -1)
+    if mu is not None:
+        step_mu = np.asarray(mu, np.float64)[history - 1 : -1, None]
+        inputs = np.concatenate([inputs, step_mu], axis=1)
     targets = states[history:] - states[history - 1 : -1]
     return inputs, targets
 
@@ -144,9 +176,15 @@ class TrainingConfig:
 
 
 def train_mlp(
-    inputs: np.ndarray, targets: np.ndarray, history: int, config: TrainingConfig = TrainingConfig()
+    inputs: np.ndarray,
+    targets: np.ndarray,
+    history: int,
+    config: TrainingConfig = TrainingConfig(),
+    *,
+    friction: bool = False,
 ) -> tuple[VehicleMLP, dict[str, Any]]:
-    """Fit a :class:`VehicleMLP` with MSE and Adam, early-stopped on a hold-out part.
+    """Fit a :class:`VehicleMLP` (friction-aware with ``friction``) with MSE and Adam,
+    early-stopped on a hold-out part.
 
     Returns the model with the best hold-out weights and a log (epochs run, losses).
     """
@@ -158,10 +196,15 @@ def train_mlp(
         raise ValueError(
             f"need matching inputs and targets with >= 2 rows, got {x.shape}, {y.shape}"
         )
+    model = VehicleMLP(history, friction=friction)
+    if x.shape[1] != model.input_size:
+        raise ValueError(
+            f"inputs must have {model.input_size} columns (h={history}, friction={friction}), "
+            f"got {x.shape[1]}"
+        )
     perm = torch.randperm(x.shape[0], generator=gen)
     n_hold = max(1, round(config.holdout_fraction * x.shape[0]))
     hold, fit = perm[:n_hold], perm[n_hold:]
-    model = VehicleMLP(history)
     model.set_normalisation(x[fit], y[fit])
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     y_std = model.output_std
@@ -200,10 +243,26 @@ def train_mlp(
     }
 
 
+def friction_along_path(ahead: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+    """The road friction ``(K,)`` at ``distance`` ``(K,)`` m along each path, linear between
+    the values ``ahead`` ``(K, 4)`` at :data:`FRICTION_LOOKAHEAD` and held beyond its ends:
+    ``ahead_0 + sum_j slope_j clamp(d - p_j, 0, p_{j+1} - p_j)`` (the form the fused rollout
+    computes in place)."""
+    points = FRICTION_LOOKAHEAD
+    mu = ahead[:, 0]
+    for j in range(len(points) - 1):
+        width = points[j + 1] - points[j]
+        slope = (ahead[:, j + 1] - ahead[:, j]) / width
+        mu = mu + slope * (distance - points[j]).clamp(0.0, width)
+    return mu
+
+
 class LearnedVehicleModel:
     """A :class:`VehicleMLP` as the controller's batched dynamics model.
 
-    Planning state ``(K, 6 + 5 (h - 1))``: pose, velocities, then the previous ``h - 1`` pairs.
+    Planning state ``(K, 6 + 5 (h - 1) [+ 5])``: pose, velocities, the previous ``h - 1`` pairs
+    and, for a friction-aware net, the friction at the four look-ahead points and the distance
+    travelled (see the module docstring).
     """
 
     def __init__(
@@ -217,10 +276,14 @@ class LearnedVehicleModel:
         self.net = net.to(device=device, dtype=dtype).eval()
         self.dt = dt
         self.history = net.history
+        self.friction = net.friction
         self.pair = net.state_dim + net.action_dim
-        self.state_size = POSE_DIM + net.state_dim + self.pair * (net.history - 1)
+        self.history_size = self.pair * (net.history - 1)
+        self.state_size = (
+            POSE_DIM + net.state_dim + self.history_size + FRICTION_STATE * self.friction
+        )
         self.layers = fold_layers(self.net)
-        self.augmented_layers = augment_layers(self.layers, self.history, self.pair)
+        self.augmented_layers = augment_layers(self.layers, self.history, self.pair, self.friction)
         self._buffers: dict[str, torch.Tensor] = {}
 
     def predict_change(
@@ -246,14 +309,23 @@ class LearnedVehicleModel:
     def step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``(K, state_size), (K, 2) -> (K, state_size)``."""
         pose, vel = states[:, :3], states[:, 3:6]
-        features = torch.cat((states[:, 6:], vel, actions), dim=1)
-        delta = self.predict_change(features)
+        past = states[:, 6 : 6 + self.history_size]
+        features = torch.cat((past, vel, actions), dim=1)
+        if self.friction:
+            ahead, distance = states[:, -FRICTION_STATE:-1], states[:, -1]
+            mu = friction_along_path(ahead, distance)
+            delta = self.predict_change(torch.cat((features, mu[:, None]), dim=1))
+        else:
+            delta = self.predict_change(features)
         mid = vel + 0.5 * delta
         psi_mid = pose[:, 2] + (0.5 * self.dt) * mid[:, 2]
         cos, sin = torch.cos(psi_mid), torch.sin(psi_mid)
         v_x, v_y = mid[:, 0], mid[:, 1]
         rates = torch.stack((v_x * cos - v_y * sin, v_x * sin + v_y * cos, mid[:, 2]), dim=1)
-        return torch.cat((pose + rates * self.dt, vel + delta, features[:, self.pair :]), dim=1)
+        parts = [pose + rates * self.dt, vel + delta, features[:, self.pair :]]
+        if self.friction:
+            parts += [ahead, (distance + vel[:, 0] * self.dt)[:, None]]
+        return torch.cat(parts, dim=1)
 
     def _buffer(
         self, name: str, shape: tuple[int, ...], like: torch.Tensor, *, ones_last: bool = False
@@ -266,6 +338,39 @@ class LearnedVehicleModel:
             if ones_last:
                 buf[..., -1] = 1.0
         return buf
+
+    def _fill_pairs(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The rollout's ``(K, T + h - 1, 5 [+ 1] + 1)`` pair buffer: the history, the current
+        velocities and the sampled actions written in; each row ends in its constant 1 and,
+        friction-aware, a friction column before it (zero in the history rows: the first layer
+        weighs only the newest row's, and an unwritten buffer could hold NaN)."""
+        k, horizon = actions.shape[0], actions.shape[1]
+        h, nx = self.history, self.net.state_dim
+        width = self.pair + self.friction + 1
+        pairs = self._buffer("pairs", (k, horizon + h - 1, width), actions, ones_last=True)
+        pairs[:, : h - 1, : self.pair] = state[POSE_DIM + nx :][: self.history_size].view(
+            h - 1, self.pair
+        )
+        if self.friction:
+            pairs[:, : h - 1, self.pair] = 0.0
+        pairs[:, h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx]
+        pairs[:, h - 1 :, nx : self.pair] = actions
+        return pairs
+
+    def _friction_terms(
+        self, state: torch.Tensor
+    ) -> tuple[float, list[tuple[float, float, float]]]:
+        """:func:`friction_along_path` of one planning state as Python numbers: ``ahead_0`` and
+        the ``(p_j, width_j, slope_j)`` of each non-flat piece (so a flat road costs one fill
+        per step)."""
+        ahead: list[float] = state[-FRICTION_STATE:-1].tolist()
+        points, terms = FRICTION_LOOKAHEAD, []
+        for j in range(len(points) - 1):
+            width = points[j + 1] - points[j]
+            slope = (ahead[j + 1] - ahead[j]) / width
+            if slope != 0.0:
+                terms.append((points[j], width, slope))
+        return ahead[0], terms
 
     @torch.inference_mode()
     def rollout(
@@ -280,10 +385,11 @@ class LearnedVehicleModel:
         ``running_cost(x_{t+1}, a_t, t)`` (plus ``terminal_cost(x_T)``), the function of
         stepping :meth:`step` T times (equal to float rounding), in fewer and cheaper ops.
 
-        - The state-action pairs of all K samples live in one ``(K, T + h - 1, 6)`` buffer that
-          holds the history, the sampled actions and, step by step, the predicted velocities,
-          each pair followed by a constant 1. The network reads its input as a strided window
-          of ``h`` rows of it: nothing is concatenated or shifted per step.
+        - The state-action pairs of all K samples live in one ``(K, T + h - 1, 6 [+ 1])``
+          buffer (:meth:`_fill_pairs`) that holds the history, the sampled actions and, step by
+          step, the predicted velocities (and the friction along the path), each row followed
+          by a constant 1. The network reads its input as a strided window of ``h`` rows of it:
+          nothing is concatenated or shifted per step.
         - The biases ride in the weights (:func:`augment_layers`) against that 1 and a ones
           column kept in every hidden buffer, so each layer is one ``mm`` written straight into
           its reused buffer: ``addmm`` would first copy the bias over the whole output, which
@@ -293,9 +399,9 @@ class LearnedVehicleModel:
           planning state.
         """
         k, horizon = actions.shape[0], actions.shape[1]
-        h, nx, dt = self.history, self.net.state_dim, self.dt
-        like = actions
-        pairs = self._buffer("pairs", (k, horizon + h - 1, self.pair + 1), like, ones_last=True)
+        h, nx, dt, like = self.history, self.net.state_dim, self.dt, actions
+        state = state.to(like.dtype)
+        pairs = self._fill_pairs(state, actions)
         frame = self._buffer("frame", (k, POSE_DIM + nx), like)
         hidden = [
             self._buffer(f"hidden{i}", (k, w.shape[1] + 1), like, ones_last=True)
@@ -304,16 +410,20 @@ class LearnedVehicleModel:
         delta = self._buffer("delta", (k, nx), like)
         mid = self._buffer("mid", (k, nx), like)
         psi_mid, cos, sin, tmp = (self._buffer(name, (k,), like) for name in "pcst")
-        state = state.to(like.dtype)
-        pairs[:, : h - 1, : self.pair] = state[POSE_DIM + nx :].view(h - 1, self.pair)
-        pairs[:, h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx]
-        pairs[:, h - 1 :, nx : self.pair] = actions
+        if self.friction:
+            distance = self._buffer("distance", (k,), like).fill_(float(state[-1]))
+            mu_0, mu_terms = self._friction_terms(state)
         frame.copy_(state[: POSE_DIM + nx].expand(k, -1))
         pose, vel = frame[:, :POSE_DIM], frame[:, POSE_DIM:]
         outputs = [buf[:, :-1] for buf in hidden] + [delta]
         total: torch.Tensor | None = None
         for t in range(horizon):
-            z = pairs[:, t : t + h].reshape(k, h * (self.pair + 1))
+            if self.friction:  # mu_t at the distance travelled so far, into the newest row
+                mu = pairs[:, t + h - 1, self.pair].fill_(mu_0)
+                for point, width, slope in mu_terms:
+                    mu.add_(torch.sub(distance, point, out=tmp).clamp_(0.0, width), alpha=slope)
+                distance.add_(vel[:, 0], alpha=dt)
+            z = pairs[:, t : t + h].reshape(k, -1)
             for i, (weight, out) in enumerate(zip(self.augmented_layers, outputs, strict=True)):
                 torch.mm(z, weight, out=out)
                 if i < len(hidden):
@@ -336,24 +446,34 @@ class LearnedVehicleModel:
             total = cost.clone() if total is None else total.add_(cost)
         assert total is not None  # T >= 1
         if terminal_cost is not None:
-            history = pairs[:, horizon : horizon + h - 1, : self.pair].reshape(k, -1)
-            total.add_(terminal_cost(torch.cat((frame, history), dim=1)))
+            parts = [frame, pairs[:, horizon : horizon + h - 1, : self.pair].reshape(k, -1)]
+            if self.friction:
+                parts += [state[-FRICTION_STATE:-1].expand(k, -1), distance[:, None]]
+            total.add_(terminal_cost(torch.cat(parts, dim=1)))
         return total
 
 
 def augment_layers(
-    layers: list[tuple[torch.Tensor, torch.Tensor]], history: int, pair: int
+    layers: list[tuple[torch.Tensor, torch.Tensor]],
+    history: int,
+    pair: int,
+    friction: bool = False,
 ) -> list[torch.Tensor]:
     """Folded ``(weight (in, out), bias (out,))`` layers as ``(in + 1, out)`` matrices with the
     bias as the last row, for inputs that end in a constant 1 (see
-    :meth:`LearnedVehicleModel.rollout`). The first layer reads ``h`` pairs each followed by a
-    1: its bias sits on the first of those, zeros on the others."""
+    :meth:`LearnedVehicleModel.rollout`). The first layer reads ``h`` pair rows, each followed
+    (``friction``: by a friction column, then) by a 1: its bias sits on the first row's 1, the
+    friction weight on the newest row's friction column, zeros on the others."""
     first_w, first_b = layers[0]
     out = first_w.shape[1]
+    zero = first_w.new_zeros(1, out)
     rows = []
     for j in range(history):
         rows.append(first_w[j * pair : (j + 1) * pair])
-        rows.append(first_b[None] if j == 0 else first_w.new_zeros(1, out))
+        if friction:
+            mu_row = history * pair
+            rows.append(first_w[mu_row : mu_row + 1] if j == history - 1 else zero)
+        rows.append(first_b[None] if j == 0 else zero)
     augmented = [torch.cat(rows, dim=0)]
     augmented += [torch.cat((w, b[None]), dim=0) for w, b in layers[1:]]
     return [w.contiguous() for w in augmented]
@@ -387,8 +507,10 @@ class ModelMetadata:
     """What travels with the weights.
 
     ``weights_sha256`` is the sha256 of the ``.pt`` file's bytes; :func:`save_model` fills it in
-    and :func:`load_model` checks it (``None``: an older save, loaded with a warning). Bad field
-    values raise ``ValueError``/``TypeError`` naming the field.
+    and :func:`load_model` checks it (``None``: an older save, loaded with a warning).
+    ``friction_input``: the net reads the step's road friction (the friction-aware variant; files
+    without the key are friction-blind). Bad field values raise ``ValueError``/``TypeError``
+    naming the field.
     """
 
     history: int
@@ -401,8 +523,11 @@ class ModelMetadata:
     training: dict[str, Any]
     format_version: int = FORMAT_VERSION
     weights_sha256: str | None = None
+    friction_input: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.friction_input, bool):
+            raise TypeError(f"friction_input must be true or false, got {self.friction_input!r}")
         for key in _COUNT_FIELDS:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int):
@@ -445,6 +570,11 @@ def save_model(net: VehicleMLP, path: str | Path, metadata: ModelMetadata) -> tu
     sha256 of the written ``.pt`` as ``weights_sha256``; weights that :func:`load_model` would
     refuse (non-finite, std <= 0) raise ``ValueError`` and nothing is written."""
     path = Path(path).with_suffix(".pt")
+    if metadata.friction_input != net.friction:
+        raise ValueError(
+            f"{path}: metadata friction_input={metadata.friction_input} but the net has "
+            f"friction={net.friction}"
+        )
     state = {k: v.detach().cpu() for k, v in net.state_dict().items()}
     check_weights(state, path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -473,6 +603,7 @@ def load_model(
     state_dim: int = STATE_DIM,
     action_dim: int = ACTION_DIM,
     plant_hash: str | None = None,
+    friction_input: bool | None = None,
 ) -> tuple[VehicleMLP, ModelMetadata]:
     """Load weights and metadata, checking them against what the caller expects.
 
@@ -480,7 +611,9 @@ def load_model(
     not a JSON object of valid fields, weights whose sha256 differs from the metadata's
     ``weights_sha256``, non-finite weights, a normalisation std <= 0. Warns (naming the file)
     when the metadata has no ``weights_sha256`` (an older save: loaded, not checked) and when
-    ``plant_hash`` differs from the one the model was trained on.
+    ``plant_hash`` differs from the one the model was trained on. ``friction_input``: ``None``
+    takes either kind, a bool requires that one. Weights whose first layer takes another number
+    of inputs than the metadata's h and friction input imply are refused, naming both sizes.
     """
     path = Path(path).with_suffix(".pt")
     meta_path = path.with_suffix(".json")
@@ -488,7 +621,12 @@ def load_model(
         if not p.is_file():
             raise ValueError(f"{p}: model file not found")
     meta = read_metadata(meta_path)
-    expected = {"history": history, "state_dim": state_dim, "action_dim": action_dim}
+    expected = {
+        "history": history,
+        "state_dim": state_dim,
+        "action_dim": action_dim,
+        "friction_input": friction_input,
+    }
     for key, want in expected.items():
         if want is not None and getattr(meta, key) != want:
             raise ValueError(f"{path}: model has {key}={getattr(meta, key)}, expected {key}={want}")
@@ -499,7 +637,15 @@ def load_model(
         raise ValueError(f"{path}: corrupt model weights ({type(err).__name__}: {err})") from err
     if not isinstance(state, dict):
         raise ValueError(f"{path}: corrupt model weights (not a state_dict)")
-    net = VehicleMLP(meta.history, meta.state_dim, meta.action_dim)
+    net = VehicleMLP(meta.history, meta.state_dim, meta.action_dim, meta.friction_input)
+    first = state.get("net.0.weight")
+    if isinstance(first, torch.Tensor) and first.ndim == 2 and first.shape[1] != net.input_size:
+        raise ValueError(
+            f"{path}: the weights take {first.shape[1]} inputs, but the metadata "
+            f"(h={meta.history}, friction_input={meta.friction_input}) means "
+            f"{net.input_size} ({meta.state_dim + meta.action_dim} per pair"
+            f"{' + mu' if meta.friction_input else ''})"
+        )
     try:
         net.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as err:

@@ -8,6 +8,11 @@ Errors are reported for v_x (m/s), v_y (m/s) and r (rad/s):
 - one step: the predicted state after 0.1 s from true history, RMS and maximum absolute error;
 - 40 steps open loop: from true history, the model rolls forward on its own predictions under
   the recorded actions; RMS over all 40 predicted steps and the error at step 40.
+
+A friction-aware net (``VehicleMLP.friction``, ``train-model --friction``) reads each step's
+recorded road friction (:func:`road_friction`) in every one of these. Its h is chosen on the
+test split (the training frictions' held-out tails), not on the validation set, which is driven
+on the validation friction that stays held out for the closed-loop evaluation.
 """
 
 from __future__ import annotations
@@ -40,10 +45,19 @@ GRAVITY = 9.81
 TRAIN_FRACTION = 0.7
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vehicle_mlp.pt"
-VARIANT_WEIGHTS = {"default": DEFAULT_WEIGHTS, "paper": WEIGHTS_DIR / "vehicle_mlp_paper.pt"}
-"""The shipped model variants: ``default`` (what :func:`load_default_vehicle_model` loads, the
-closed-loop aggregated model) and ``paper`` (the paper's protocol: manoeuvre data only)."""
+FRICTION_WEIGHTS = WEIGHTS_DIR / "vehicle_mlp_mu.pt"
+VARIANT_WEIGHTS = {
+    "default": DEFAULT_WEIGHTS,
+    "paper": WEIGHTS_DIR / "vehicle_mlp_paper.pt",
+    "friction": FRICTION_WEIGHTS,
+}
+"""The shipped model variants: ``default`` (what :func:`load_default_vehicle_model` loads: the
+manoeuvres plus the limit circles, friction-blind), ``paper`` (the paper's protocol: manoeuvre
+data only) and ``friction`` (beyond the paper: the default's data, and the road friction as an
+input; it plans from the ``paper_mu`` observation)."""
 TRAJECTORY_STEPS = 10
+NEAR_LIMIT = 0.8
+"""Grip usage ``|v_x r| / (mu g)`` from which a state counts as near the limit."""
 
 # The paper's table (CarMaker data): RMS / max error, test and validation.
 PAPER_ERRORS = {
@@ -52,14 +66,41 @@ PAPER_ERRORS = {
 }
 
 
+def road_friction(segment: Segment) -> np.ndarray:
+    """``(N + 1,)`` the road friction under the car at each state, from ``meta["mu_trace"]``
+    or, for a uniform road, ``meta["mu"]``; ``ValueError`` when the segment has neither."""
+    mu: Any = segment.meta.get("mu_trace", segment.meta.get("mu"))
+    if isinstance(mu, str) or mu is None:
+        raise ValueError(
+            f"segment {segment.meta.get('manoeuvre')!r} has no numeric friction "
+            f"(meta 'mu_trace' or 'mu'), got {mu!r}"
+        )
+    return np.broadcast_to(np.asarray(mu, np.float64), (len(segment.states),))
+
+
+def segment_windows(
+    segment: Segment, history: int, friction: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`make_windows` of one segment, with its road friction for a friction-aware net."""
+    mu = road_friction(segment) if friction else None
+    return make_windows(segment.states, segment.actions, history, mu)
+
+
+def _friction(net: VehicleMLP | None) -> bool:
+    return net is not None and net.friction
+
+
 def split_windows(
-    segments: Sequence[Segment], history: int, train_fraction: float = TRAIN_FRACTION
+    segments: Sequence[Segment],
+    history: int,
+    train_fraction: float = TRAIN_FRACTION,
+    friction: bool = False,
 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """(train inputs, targets), (test inputs, targets): chronological per segment; a segment
     whose ``meta["train_all"]`` is true (closed-loop data aggregation) trains on all windows."""
     train_x, train_y, test_x, test_y = [], [], [], []
     for seg in segments:
-        x, y = make_windows(seg.states, seg.actions, history)
+        x, y = segment_windows(seg, history, friction)
         # Closed-loop (aggregated) runs train whole: their tails hold the exits at the limit.
         cut = len(x) if seg.meta.get("train_all", False) else int(train_fraction * len(x))
         train_x.append(x[:cut])
@@ -81,7 +122,10 @@ def held_out_segments(
         if seg.meta.get("train_all", False):
             continue
         cut = int(train_fraction * len(seg.actions))
-        out.append(Segment(seg.states[cut:], seg.actions[cut:], seg.poses[cut:], seg.meta))
+        meta = dict(seg.meta)
+        if "mu_trace" in meta:  # one value per state, like the states
+            meta["mu_trace"] = meta["mu_trace"][cut:]
+        out.append(Segment(seg.states[cut:], seg.actions[cut:], seg.poses[cut:], meta))
     return out
 
 
@@ -92,15 +136,8 @@ def _predict(net: VehicleMLP, inputs: np.ndarray) -> np.ndarray:
 
 def grip_usage(segment: Segment, gravity: float = GRAVITY) -> np.ndarray:
     """``(N + 1,)`` lateral acceleration over the grip limit, ``|v_x r| / (mu g)``, at each state
-    (steady-state ``a_y = v_x r``), with the road friction from ``meta["mu_trace"]`` or, for a
-    uniform road, ``meta["mu"]``; ``ValueError`` when the segment has neither."""
-    mu: Any = segment.meta.get("mu_trace", segment.meta.get("mu"))
-    if isinstance(mu, str) or mu is None:
-        raise ValueError(
-            f"segment {segment.meta.get('manoeuvre')!r} has no numeric friction "
-            f"(meta 'mu_trace' or 'mu'), got {mu!r}"
-        )
-    mu = np.broadcast_to(np.asarray(mu, np.float64), (len(segment.states),))
+    (steady-state ``a_y = v_x r``), with the road friction of :func:`road_friction`."""
+    mu = road_friction(segment)
     return np.abs(segment.states[:, 0] * segment.states[:, 2]) / (mu * gravity)
 
 
@@ -125,7 +162,7 @@ def one_step_errors(
     (:func:`grip_usage`), ``ValueError`` when none does."""
     inputs, targets = [], []
     for s in segments:
-        x, y = make_windows(s.states, s.actions, history)
+        x, y = segment_windows(s, history, _friction(net))
         mask = _window_mask(s, history, min_grip)
         inputs.append(x[mask])
         targets.append(y[mask])
@@ -169,16 +206,19 @@ def rollout_errors(
     state = np.zeros((b, 3))
     actions = np.zeros((steps, b, 2))
     truth = np.zeros((steps, b, 3))
+    mu = np.zeros((steps, b, 1 if _friction(net) else 0))
     for i, (seg, t0) in enumerate(starts):
         pairs = np.concatenate([seg.states[:-1], seg.actions], axis=1)
         past[i] = pairs[t0 - history + 1 : t0].ravel()
         state[i] = seg.states[t0]
         actions[:, i] = seg.actions[t0 : t0 + steps]
         truth[:, i] = seg.states[t0 + 1 : t0 + steps + 1]
+        if _friction(net):  # the recorded friction of each step, as the plant had it
+            mu[:, i, 0] = road_friction(seg)[t0 : t0 + steps]
     preds = np.zeros_like(truth)
     for t in range(steps):
         features = np.concatenate([past, state, actions[t]], axis=1)
-        delta = np.zeros_like(state) if net is None else _predict(net, features)
+        delta = np.zeros_like(state) if net is None else _predict(net, np.hstack([features, mu[t]]))
         past = features[:, pair:]
         state = state + delta
         preds[t] = state
@@ -205,11 +245,15 @@ def train_and_evaluate(
     validation_segments: Sequence[Segment],
     history: int,
     config: TrainingConfig = TrainingConfig(),
+    *,
+    friction: bool = False,
 ) -> tuple[VehicleMLP, dict[str, Any]]:
-    """Train on the 70 % parts, evaluate on the 30 % parts and on validation."""
-    (train_x, train_y), _ = split_windows(train_segments, history)
+    """Train on the 70 % parts, evaluate on the 30 % parts (all of them and, as
+    ``near_limit_test``, from states at :data:`NEAR_LIMIT` grip usage or above) and on
+    validation."""
+    (train_x, train_y), _ = split_windows(train_segments, history, friction=friction)
     start = time.perf_counter()
-    net, log = train_mlp(train_x, train_y, history, config)
+    net, log = train_mlp(train_x, train_y, history, config, friction=friction)
     seconds = time.perf_counter() - start
     tests = held_out_segments(train_segments)
     report = {
@@ -228,9 +272,21 @@ def train_and_evaluate(
         "constant_velocity": {
             "one_step_validation": one_step_errors(None, validation_segments, history),
             "rollout_validation": rollout_errors(None, validation_segments, history),
+            "rollout_test": rollout_errors(None, tests, history),
         },
+        "near_limit_test": _near_limit_errors(net, tests),
+        "friction_input": friction,
     }
     return net, report
+
+
+def _near_limit_errors(net: VehicleMLP, segments: Sequence[Segment]) -> dict[str, Any] | None:
+    """:func:`trajectory_errors` from states at :data:`NEAR_LIMIT` grip usage or above; ``None``
+    when the segments hold no such state (or none long enough for the 10-step windows)."""
+    try:
+        return trajectory_errors(net, segments, min_grip=NEAR_LIMIT)
+    except ValueError:
+        return None
 
 
 def error_table(report: dict[str, Any]) -> str:
@@ -254,27 +310,35 @@ def error_table(report: dict[str, Any]) -> str:
 
 
 def sweep_table(reports: Sequence[dict[str, Any]]) -> str:
-    """Markdown: validation errors (one step and 40 steps) for each h."""
+    """Markdown: for each h, the validation errors (one step and 40 steps), the test split's
+    40-step error and the test split's errors from states near the limit (one and 10 steps)."""
     lines = [
-        "| h | inputs | val one-step RMS v_x / v_y / r | val 40-step RMS v_x / v_y / r | train s |",
-        "|---|---|---|---|---|",
+        "| h | inputs | val one-step RMS v_x / v_y / r | val 40-step RMS v_x / v_y / r | "
+        "test 40-step RMS | test grip >= 0.8 one-step RMS | test grip >= 0.8 10-step RMS | "
+        "train s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+
+    def rms(errors: dict[str, Any], digits: int) -> str:
+        return " / ".join(f"{errors[n]['rms']:.{digits}f}" for n in STATE_NAMES)
+
     for rep in reports:
-        one = rep["one_step"]["validation"]
-        roll = rep["rollout"]["validation"]
+        near = rep["near_limit_test"]
+        inputs = 5 * rep["history"] + int(rep.get("friction_input", False))
+        near_cells = f"{rms(near['one_step'], 4)} | {rms(near['ten_step'], 3)}" if near else "- | -"
         lines.append(
-            f"| {rep['history']} | {5 * rep['history']} | "
-            + " / ".join(f"{one[n]['rms']:.4f}" for n in STATE_NAMES)
-            + " | "
-            + " / ".join(f"{roll[n]['rms']:.3f}" for n in STATE_NAMES)
-            + f" | {rep['train_seconds']:.0f} |"
+            f"| {rep['history']} | {inputs} | {rms(rep['one_step']['validation'], 4)} | "
+            f"{rms(rep['rollout']['validation'], 3)} | {rms(rep['rollout']['test'], 3)} | "
+            f"{near_cells} | "
+            f"{rep['train_seconds']:.0f} |"
         )
     return "\n".join(lines)
 
 
-def selection_score(report: dict[str, Any]) -> float:
-    """Validation error used to choose h: the 40-step RMS, each state scaled by the baseline's."""
-    ours, base = report["rollout"]["validation"], report["constant_velocity"]["rollout_validation"]
+def selection_score(report: dict[str, Any], split: str = "validation") -> float:
+    """The error used to choose h: the 40-step RMS on ``split`` (``"validation"`` or
+    ``"test"``), each state scaled by the constant-velocity baseline's."""
+    ours, base = report["rollout"][split], report["constant_velocity"][f"rollout_{split}"]
     return float(sum(ours[n]["rms"] / max(base[n]["rms"], 1e-9) for n in STATE_NAMES))
 
 
@@ -293,7 +357,7 @@ def plot_predictions(
 
     seg = segments[0]
     n = min(len(seg.actions), round(seconds / 0.1))
-    x, _ = make_windows(seg.states[: n + 1], seg.actions[:n], history)
+    x = segment_windows(seg, history, net.friction)[0][: n - history + 1]
     pred = seg.states[history - 1 : n] + _predict(net, x)
     truth = seg.states[history : n + 1]
     t = np.arange(len(truth)) * 0.1
@@ -321,10 +385,12 @@ def write_report(
     sweep: Sequence[dict[str, Any]],
     data_metadata: dict[str, Any],
     total_seconds: float,
+    split: str = "validation",
 ) -> str:
+    kind = "friction-aware " if chosen.get("friction_input") else ""
     text = (
-        f"# Learned vehicle model\n\nChosen h = {chosen['history']} "
-        "(lowest validation 40-step error "
+        f"# Learned vehicle model ({kind}history MLP)\n\nChosen h = {chosen['history']} "
+        f"(lowest {split} 40-step error "
         f"relative to the constant-velocity baseline). Training wall time for the sweep: "
         f"{total_seconds:.0f} s.\n\n## Errors (one step, 0.1 s), ours beside the paper's\n\n"
         + error_table(chosen)
@@ -349,8 +415,10 @@ def run_training(
     histories: Sequence[int] = (1, 2, 4, 8),
     config: TrainingConfig = TrainingConfig(),
     ship_to: str | Path | None = None,
+    friction: bool = False,
 ) -> str:
-    """The ``train-model`` job: sweep h, pick the best, write report, figure and weights."""
+    """The ``train-model`` job: sweep h, pick the best, write report, figure and weights;
+    ``friction``: friction-aware nets, h chosen on the test split (module docstring)."""
     from smppi_gym.models.vehicle_data import load_segments
 
     out = Path(out_dir)
@@ -358,10 +426,13 @@ def run_training(
     train, train_meta = load_segments(train_path)
     val, _ = load_segments(validation_path)
     start = time.perf_counter()
-    results = [(h, *train_and_evaluate(train, val, h, config)) for h in histories]
+    results = [
+        (h, *train_and_evaluate(train, val, h, config, friction=friction)) for h in histories
+    ]
     total = time.perf_counter() - start
     sweep = [rep for _, _, rep in results]
-    h, net, chosen = min(results, key=lambda item: selection_score(item[2]))
+    split = "test" if friction else "validation"
+    h, net, chosen = min(results, key=lambda item: selection_score(item[2], split))
     plot_predictions(net, val, h, out / "predictions.png")
     meta = ModelMetadata(
         history=h,
@@ -370,13 +441,21 @@ def run_training(
         dt=0.1,
         plant_hash=str(train_meta.get("plant_hash", "")),
         data_hash=data_hash(train),
-        errors={k: chosen[k] for k in ("one_step", "rollout", "constant_velocity")},
-        training={**asdict(config), "epochs_run": chosen["epochs_run"], "seconds": total},
+        errors={
+            k: chosen[k] for k in ("one_step", "rollout", "constant_velocity", "near_limit_test")
+        },
+        training={
+            **asdict(config),
+            "epochs_run": chosen["epochs_run"],
+            "seconds": total,
+            "selected_on": split,
+        },
+        friction_input=friction,
     )
-    save_model(net, out / "vehicle_mlp", meta)
+    save_model(net, out / ("vehicle_mlp_mu" if friction else "vehicle_mlp"), meta)
     if ship_to is not None:
         save_model(net, ship_to, meta)
-    return write_report(out, chosen, sweep, train_meta, total)
+    return write_report(out, chosen, sweep, train_meta, total, split)
 
 
 def load_default_vehicle_model(plant: str | None = None) -> tuple[VehicleMLP, ModelMetadata]:

@@ -23,7 +23,9 @@ class KartModelOptions:
     Attributes:
         weights: learned model only: the weights to plan with, a path to ``<stem>.pt`` (its
             ``<stem>.json`` beside it) or the stem of a model shipped in
-            ``smppi_gym/models/weights/``; ``None``: the shipped default.
+            ``smppi_gym/models/weights/``; ``None``: the shipped default. A friction-aware model
+            (its JSON's ``friction_input``, e.g. the shipped ``vehicle_mlp_mu``) plans from the
+            ``paper_mu`` observation (``env_kwargs = {observation = "paper_mu"}``).
         compile: oracle only: ``torch.compile`` the twin's substep (minutes to compile on a
             small CPU, then faster acts; see ``benchmarks/bench_kart_mpc.py``).
     """
@@ -33,22 +35,26 @@ class KartModelOptions:
 
 
 MODEL_OBSERVATION = {"learned": "paper", "oracle": "full"}
-"""The KartTrack observation each kart model plans from."""
+"""The KartTrack observation each kart model plans from (a friction-aware learned model:
+``"paper_mu"``)."""
 
 
-def _check_interface(model_kind: str, kwargs: dict[str, Any], name: str) -> None:
-    """The env must give the model's observation and physical actions."""
+def _check_interface(
+    model_kind: str, kwargs: dict[str, Any], name: str, want: str | None = None
+) -> None:
+    """The env must give the model's observation (``want``, default
+    :data:`MODEL_OBSERVATION`'s) and physical actions."""
     if model_kind not in MODEL_OBSERVATION:
         raise ValueError(
             f"{name}: on {KART_ID} model must be one of {list(MODEL_OBSERVATION)}, "
             f"got {model_kind!r}"
         )
-    want = MODEL_OBSERVATION[model_kind]
+    want = want or MODEL_OBSERVATION[model_kind]
     observation = kwargs.get("observation", "paper")
     if observation != want:
         hint = (
-            ' (add env_kwargs = {observation = "full"} to the preset\'s kart table)'
-            if want == "full"
+            f' (add env_kwargs = {{observation = "{want}"}} to the preset\'s kart table)'
+            if want != "paper"
             else ""
         )
         raise ValueError(
@@ -103,18 +109,22 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
 
     name, table = request.name, request.table
     model_kind = table.get("model", "learned")
-    _check_interface(model_kind, request.env_kwargs, name)
-    weights = config_from_dict(KartCostWeights, table.get("cost", {}), source=f"{name}.cost")
-    scenario = scenario_from_env_kwargs(request.env_kwargs)
-    _check_config(request.controller, request.values, scenario.params, name)
-    cost = KartCost(scenario.course, weights, device=request.device, dtype=request.dtype)
     options = config_from_dict(
         KartModelOptions, table.get("model_options", {}), source=f"{name}.model_options"
     )
-    if model_kind == "learned":
+    scenario = scenario_from_env_kwargs(request.env_kwargs)
+    learned = (
+        _load_learned(name, scenario.params, options.weights) if model_kind == "learned" else None
+    )
+    want = None if learned is None else ("paper_mu" if learned.friction else "paper")
+    _check_interface(model_kind, request.env_kwargs, name, want)
+    weights = config_from_dict(KartCostWeights, table.get("cost", {}), source=f"{name}.cost")
+    _check_config(request.controller, request.values, scenario.params, name)
+    cost = KartCost(scenario.course, weights, device=request.device, dtype=request.dtype)
+    if learned is not None:
         if options.compile:
             raise ValueError(f"{name}.model_options: compile applies to the oracle model only")
-        return _learned_parts(request, scenario.params, cost, options.weights)
+        return _learned_parts(request, scenario.params, cost, learned)
     if options.weights is not None:
         raise ValueError(f"{name}.model_options: weights apply to the learned model only")
     oracle = OracleKartModel(
@@ -128,13 +138,12 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     return MPCParts(KartFullStateTask(), oracle.step, cost)
 
 
-def _learned_parts(request: MPCRequest, params: Any, cost: Any, weights: str | None) -> MPCParts:
-    """A learned history MLP (trained on this plant, at this control step) and its task,
-    planning through the model's fused rollout."""
+def _load_learned(name: str, params: Any, weights: str | None) -> Any:
+    """The :class:`~smppi_gym.models.vehicle_mlp.VehicleMLP` of ``weights`` (trained on this
+    plant, at this control step)."""
     from pathlib import Path
 
-    from smppi_gym.envs.kart.task import KartHistoryTask
-    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel, load_model
+    from smppi_gym.models.vehicle_mlp import load_model
     from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS, WEIGHTS_DIR
 
     path = DEFAULT_WEIGHTS if weights is None else Path(weights)
@@ -143,15 +152,24 @@ def _learned_parts(request: MPCRequest, params: Any, cost: Any, weights: str | N
     net, meta = load_model(path, plant_hash=params.plant_hash())
     if abs(meta.dt - params.control_dt) > 1e-9:
         raise ValueError(
-            f"{request.name}: the vehicle model {path} steps {meta.dt} s, "
-            f"the env {params.control_dt} s"
+            f"{name}: the vehicle model {path} steps {meta.dt} s, the env {params.control_dt} s"
         )
-    learned = LearnedVehicleModel(net, dt=meta.dt, device=request.device, dtype=request.dtype)
+    return net
+
+
+def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPCParts:
+    """A learned history MLP and its task, planning through the model's fused rollout."""
+    from smppi_gym.envs.kart.task import KartHistoryTask
+    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
+
+    learned = LearnedVehicleModel(
+        net, dt=params.control_dt, device=request.device, dtype=request.dtype
+    )
 
     def rollout(state: Any, actions: Any) -> Any:
         return learned.rollout(state, actions, cost)
 
-    task = KartHistoryTask(learned.history, dt=params.control_dt)
+    task = KartHistoryTask(learned.history, dt=params.control_dt, friction=learned.friction)
     return MPCParts(task, learned.step, cost, rollout=rollout)
 
 

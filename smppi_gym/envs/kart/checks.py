@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-OBSERVATION_MODES = ("paper", "track", "full")
+OBSERVATION_MODES = ("paper", "track", "full", "paper_mu")
 OFF_TRACK_MODES = ("reset", "terminate")
 
 

@@ -199,9 +199,12 @@ def observe(
     for k in range(states.shape[0]):
         x = states[k]
         psi = wrap_angle(x[2])
-        if mode == 0:  # paper: v_x, v_y, r, X, Y, psi
+        if mode == 0 or mode == 3:  # paper: v_x, v_y, r, X, Y, psi
             out[k, 0], out[k, 1], out[k, 2] = x[3], x[4], x[5]
             out[k, 3], out[k, 4], out[k, 5] = x[0], x[1], psi
+            if mode == 3:  # paper_mu: then the road friction ahead
+                features_into(proj[k, 0], g, zones, zone_mu, length, lookahead, feats)
+                out[k, 6:] = feats[m:]
         elif mode == 2:  # full: the plant state, psi wrapped
             out[k, :] = x
             out[k, 2] = psi
@@ -309,7 +312,8 @@ class KartCore:
         self._low, self._high = params.action_low, params.action_high
         self._half_width = float(scenario.course.half_width)
         self._lookahead = np.array(LOOKAHEAD)
-        self.obs_size = {0: 6, 1: 5 + 2 * len(LOOKAHEAD) + 2, 2: V.N_STATE}[self._mode]
+        m = len(LOOKAHEAD)
+        self.obs_size = {0: 6, 1: 5 + 2 * m + 2, 2: V.N_STATE, 3: 6 + m}[self._mode]
         self.states = np.zeros((n, V.N_STATE))
         self.proj = np.zeros((n, 4))
         self.zone = np.zeros(n, dtype=np.int64)

@@ -40,6 +40,10 @@ heading error psi - track heading (rad, wrapped), v_x, v_y, r, the centre-line c
 left) at 0, 10, 20, 40 m ahead along s, the road friction at the same look-ahead points, and the
 previous action (in the action space's units; zeros after a reset).
 
+``observation="paper_mu"`` (not in the paper), the paper's six values followed by the road
+friction at 0, 10, 20, 40 m ahead along s (the friction features of ``"track"``), 10 values: what
+a friction-aware learned model plans from (``vehicle_mlp_mu``, see docs/vehicle_model.md).
+
 ``observation="full"``, the whole plant state (10 values, the layout of
 :data:`~smppi_gym.envs.kart.vehicle.STATE_NAMES`): X, Y, psi (wrapped), v_x, v_y, r, road-wheel
 angle delta, PI integrator, gear, shift timer. With it an MPC using the oracle twin
@@ -188,7 +192,7 @@ class KartTrackEnv(ScenarioAttributes, gym.Env[np.ndarray, np.ndarray]):
         corner_mu: Sequence[float] | None = None,
         base_mu: float | None = None,
         direction: Literal["ccw", "cw"] = "ccw",
-        observation: Literal["paper", "track", "full"] = "paper",
+        observation: Literal["paper", "track", "full", "paper_mu"] = "paper",
         normalize_actions: bool = False,
         n_laps: int = 5,
         off_track: Literal["reset", "terminate"] = "reset",

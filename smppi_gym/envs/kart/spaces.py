@@ -25,7 +25,8 @@ from smppi_gym.envs.kart.vehicle import VehicleParams
 FloatArray = NDArray[np.float64]
 
 LOOKAHEAD = (0.0, 10.0, 20.0, 40.0)
-"""Look-ahead distances (m along s) of the curvature and friction features of ``"track"``."""
+"""Look-ahead distances (m along s) of the curvature and friction features of ``"track"`` (and
+the friction of ``"paper_mu"``)."""
 RESET_OPTIONS = ("s", "lateral", "heading", "speed", "state")
 POSITION_MARGIN = 20.0
 """m beyond the track edges that the observation bounds on positions allow."""
@@ -36,7 +37,8 @@ OPEN_AREA_EXTENT = 1.0e5
 def observation_space(
     mode: str, params: VehicleParams, geometry: TrackGeometry, normalize: bool = False
 ) -> spaces.Box:
-    """The float32 Box of observation ``mode`` (``"paper"``, ``"track"`` or ``"full"``).
+    """The float32 Box of observation ``mode`` (``"paper"``, ``"track"``, ``"full"`` or
+    ``"paper_mu"``).
 
     All bounds are finite: positions lie within the track's bounding box plus a margin (the car
     is put back or the episode ends once its centre is 4 m off the centre line), or within
@@ -57,9 +59,10 @@ def observation_space(
         y_lo, y_hi = float(ys.min()) - pad, float(ys.max()) + pad
         lat_lo, lat_hi = -pad, pad
         kmax = float(np.abs(geometry.table[:, G_CURVATURE]).max())
-    if mode == "paper":
-        low = [0.0, -vmax, -rmax, x_lo, y_lo, -pi]
-        high = [vmax, vmax, rmax, x_hi, y_hi, pi]
+    if mode in ("paper", "paper_mu"):
+        m = len(LOOKAHEAD) if mode == "paper_mu" else 0
+        low = [0.0, -vmax, -rmax, x_lo, y_lo, -pi, *([0.0] * m)]
+        high = [vmax, vmax, rmax, x_hi, y_hi, pi, *([params.mu_max] * m)]
     elif mode == "track":
         m = len(LOOKAHEAD)
         a_lo, a_hi = (

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 import torch
 
+from smppi_gym.envs.kart.spaces import LOOKAHEAD
 from smppi_gym.envs.kart.track import Course, signed_distance_at
 
 
@@ -166,15 +167,28 @@ class KartHistoryTask:
     holds it (zero steering, the current speed). The history restarts when the env reports that
     the car was put back at the start (``info["off_track"]``) or, without info, when the car
     jumps farther than ``jump_distance`` in one step.
+
+    ``friction`` (a friction-aware model, beyond the paper): the ``paper_mu`` observation, whose
+    last four values are the road friction at ``LOOKAHEAD`` (0, 10, 20, 40 m ahead); the
+    planning state then ends in those four values and the distance travelled, 0 (the layout of
+    :class:`~smppi_gym.models.vehicle_mlp.LearnedVehicleModel`).
     """
 
-    observation_shape: tuple[int, ...] = (6,)
     action_dim: int = 2
 
-    def __init__(self, history: int, *, dt: float = 0.1, jump_distance: float = 5.0) -> None:
+    def __init__(
+        self,
+        history: int,
+        *,
+        dt: float = 0.1,
+        jump_distance: float = 5.0,
+        friction: bool = False,
+    ) -> None:
         self.history = history
         self.dt = dt
         self.jump_distance = jump_distance
+        self.friction = friction
+        self.observation_shape: tuple[int, ...] = (6 + len(LOOKAHEAD) * friction,)
         self.reset()
 
     def reset(self) -> None:
@@ -196,7 +210,15 @@ class KartHistoryTask:
             filler = np.concatenate([velocity, [0.0, velocity[0]]])
             past = [filler] * (need - len(past)) + past
         flat = np.concatenate(past) if past else np.zeros(0)
-        return np.concatenate([pose, velocity, flat])
+        if not self.friction:
+            return np.concatenate([pose, velocity, flat])
+        ahead = np.asarray(obs[6 : 6 + len(LOOKAHEAD)], np.float64)
+        if ahead.shape != (len(LOOKAHEAD),):
+            raise ValueError(
+                f"a friction-aware task needs the paper_mu observation ({6 + len(LOOKAHEAD)} "
+                f"values: the paper's six, then the friction ahead), got {len(obs)} values"
+            )
+        return np.concatenate([pose, velocity, flat, ahead, [0.0]])
 
     def record(self, action: np.ndarray) -> None:
         """Append the applied action with the state it was applied in."""
