@@ -132,3 +132,15 @@ def test_the_cost_kernel_runs_on_torchs_thread_count_with_the_same_result():
         torch.set_num_threads(before)
     assert torch.equal(results[0], results[1])
     torch.testing.assert_close(results[0], cost.cost_tensor(states, 3), rtol=1e-5, atol=1e-3)
+
+
+def test_friction_task_carries_the_friction_ahead_and_a_zero_distance():
+    task = KartHistoryTask(history=2, friction=True)
+    assert task.observation_shape == (10,)
+    obs = np.array([5.0, 0.1, 0.01, 1.0, 2.0, 0.3, 0.45, 0.8, 0.8, 0.95])
+    state = task.state_from(obs)
+    np.testing.assert_allclose(state[:6], [1.0, 2.0, 0.3, 5.0, 0.1, 0.01])
+    np.testing.assert_allclose(state[6:11], [5.0, 0.1, 0.01, 0.0, 5.0])  # the filler pair
+    np.testing.assert_allclose(state[11:], [0.45, 0.8, 0.8, 0.95, 0.0])
+    with pytest.raises(ValueError, match="paper_mu observation"):
+        task.state_from(obs[:6])
