@@ -82,6 +82,8 @@ def _kart_study(args: argparse.Namespace) -> int:
         size = dataclasses.replace(size, steps=args.steps)
     if args.track_margin:
         size = dataclasses.replace(size, track_margin=args.track_margin)
+    if args.weights:
+        size = dataclasses.replace(size, weights=args.weights)
     seeds = args.seeds or ([0] if args.quick else None)
     out = Path(args.out)
     start = time.perf_counter()
@@ -376,6 +378,12 @@ def _add_kart_study(sub: Any) -> None:
         default=0.0,
         help="beyond the paper: every MPC row's cost counts a state this many m inside the "
         "edge as off the track (default 0, the paper's cost)",
+    )
+    k.add_argument(
+        "--weights",
+        default=None,
+        help="the learned rows plan with this shipped vehicle model, e.g. vehicle_mlp_mu (the "
+        "friction-aware one, beyond the paper); default: the default model",
     )
     k.add_argument("--out", default="runs/kart_study", help="output folder")
     k.add_argument(

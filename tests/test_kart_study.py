@@ -96,6 +96,21 @@ def test_track_margin_reaches_every_mpc_cost_and_keeps_its_episodes_apart():
     assert all(s.table_updates == {} for s in margin if s.agent == "sac")
 
 
+def test_weights_reach_the_learned_rows_with_their_observation():
+    size = study.StudySize(weights="vehicle_mlp_mu")
+    preset = study.study_preset("validation", size)
+    specs = study.make_specs(preset, ["smppi"], ["learned", "oracle"], "validation", size)
+    learned = [s for s in specs if s.table_updates["model"] == "learned"]
+    oracle = [s for s in specs if s.table_updates["model"] == "oracle"]
+    assert all(s.table_updates["model_options"] == {"weights": "vehicle_mlp_mu"} for s in learned)
+    assert all(s.env_kwargs["observation"] == "paper_mu" for s in learned)
+    assert all("model_options" not in s.table_updates for s in oracle)
+    assert all("vehicle_mlp_mu" in s.episode_id for s in specs)
+    assert study.learned_observation("vehicle_mlp_paper") == "paper"
+    with pytest.raises(ValueError, match="shipped vehicle model"):
+        study.learned_observation("no_such_model")
+
+
 def _row(laps=0, resets=0, lap_time=math.nan, progress=0.0):
     return {"laps": laps, "resets": resets, "lap_time_mean_s": lap_time, "progress_m": progress}
 

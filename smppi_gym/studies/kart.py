@@ -74,7 +74,10 @@ class StudySize:
     ``None`` keeps the preset's value (for ``num_samples``: the preset's K,
     :data:`ORACLE_SAMPLES` for the oracle rows). ``track_margin`` (m) is the kart cost's
     ``track_margin`` for every MPC row: 0 is the paper's binary edge; a margin keeps the plans
-    that far inside the edge (``--track-margin``; its episodes are kept apart by a tag)."""
+    that far inside the edge (``--track-margin``; its episodes are kept apart by a tag).
+    ``weights``: the learned rows plan with this shipped vehicle model (a stem in
+    ``smppi_gym/models/weights/``, e.g. ``vehicle_mlp_mu``, the friction-aware one beyond the
+    paper, which also sets the ``paper_mu`` observation); ``None``: the default model."""
 
     laps: int = 5
     steps: int | None = None
@@ -82,6 +85,7 @@ class StudySize:
     horizon: int | None = None
     tuning_steps: int | None = None
     track_margin: float = 0.0
+    weights: str | None = None
 
 
 QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60)
@@ -122,6 +126,20 @@ def grid_overrides(config: Mapping[str, Any], point: Mapping[str, float]) -> dic
     }
 
 
+def learned_observation(weights: str) -> str:
+    """The observation the shipped vehicle model ``weights`` (a stem) plans from: ``paper_mu``
+    for a friction-aware one, else ``paper``."""
+    from smppi_gym.models.vehicle_training import WEIGHTS_DIR
+
+    path = WEIGHTS_DIR / f"{weights}.json"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in WEIGHTS_DIR.glob("*.json"))
+        raise ValueError(
+            f"weights must be a shipped vehicle model, one of {shipped}; got {weights!r}"
+        )
+    return "paper_mu" if json.loads(path.read_text()).get("friction_input") else "paper"
+
+
 def agent_updates(
     method: str,
     model: str,
@@ -160,6 +178,9 @@ def agent_updates(
     updates: dict[str, Any] = {"model": model, "config": config, "cost": cost}
     if model == "oracle":
         updates["env_kwargs"] = {"observation": "full"}
+    elif size.weights is not None:
+        updates["model_options"] = {"weights": size.weights}
+        updates["env_kwargs"] = {"observation": learned_observation(size.weights)}
     return updates
 
 
@@ -178,6 +199,8 @@ def make_specs(
     specs: list[EpisodeSpec] = []
     if size.track_margin:
         tag = f"__margin{size.track_margin:g}" + tag
+    if size.weights is not None:
+        tag = f"__{size.weights}" + tag
     for method in methods:
         for model in models if is_mpc(method) else ("none",):
             extra = (overrides or {}).get(f"{model}/{method}")
@@ -380,6 +403,7 @@ def run_study(
         f"KartTrack {scenario} friction, {size.laps} laps, {preset.steps} steps, seeds "
         f"{list(preset.seeds)}{' (tuned)' if overrides else ' (preset settings)'}"
         + (f", MPC cost track margin {size.track_margin:g} m" if size.track_margin else "")
+        + (f", learned model {size.weights}" if size.weights else "")
     )
     table = markdown_table(rows, title)
     if failures:
