@@ -94,6 +94,9 @@ def test_track_margin_reaches_every_mpc_cost_and_keeps_its_episodes_apart():
     assert smppi and all(s.table_updates["cost"]["track_margin"] == 1.0 for s in smppi)
     assert all("track_margin" not in s.table_updates.get("cost", {}) for s in plain)
     assert all(s.table_updates == {} for s in margin if s.agent == "sac")
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="track_margin"):
+            study.study_preset("validation", study.StudySize(track_margin=bad))
 
 
 def test_weights_reach_the_learned_rows_with_their_observation():

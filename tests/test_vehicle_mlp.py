@@ -89,6 +89,39 @@ def test_batched_rollout_equals_single_sample_rollouts():
         torch.testing.assert_close(single[0], batched[k], rtol=1e-12, atol=1e-12)
 
 
+def assert_rollout_is_stepping(model, state, actions, running):
+    """T calls of ``step`` and one fused ``rollout`` of ``actions`` ``(K, T, 2)`` from ``state``
+    under the same ``running`` cost (plus a terminal cost) see the same states at every t, the
+    same final planning state and give the same total, which is returned."""
+    k, horizon = actions.shape[:2]
+    seen: dict[str, list[torch.Tensor]] = {"step": [], "rollout": []}
+    finals: list[torch.Tensor] = []
+
+    def recording(key):
+        def cost(states, acts, t):
+            seen[key].append(states[:, :6].clone())
+            return running(states, acts, t)
+
+        return cost
+
+    def terminal(states):
+        finals.append(states.clone())
+        return states.sum(dim=1)
+
+    x, expected = state.expand(k, -1), torch.zeros(k, dtype=torch.float64)
+    for t in range(horizon):
+        x = model.step(x, actions[:, t])
+        expected += recording("step")(x, actions[:, t], t)
+    expected += terminal(x)
+    total = model.rollout(state, actions, recording("rollout"), terminal)
+    torch.testing.assert_close(total, expected, rtol=1e-12, atol=1e-12)
+    assert len(seen["step"]) == len(seen["rollout"]) == horizon
+    for a, b in zip(seen["step"], seen["rollout"], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(finals[0], finals[1], rtol=1e-12, atol=1e-12)
+    return total
+
+
 @pytest.mark.parametrize("history", [1, 2, 4])
 def test_fused_rollout_scores_what_stepping_scores(history):
     """``rollout`` (rolling buffer, biases in the weights) is the function of T ``step`` calls:
@@ -100,28 +133,9 @@ def test_fused_rollout_scores_what_stepping_scores(history):
     rng = np.random.default_rng(history)
     state = torch.as_tensor(rng.normal(size=model.state_size))
     actions = torch.as_tensor(rng.normal(size=(7, 5, 2)))
-    seen: dict[str, list[torch.Tensor]] = {"step": [], "rollout": []}
-
-    def cost_for(key):
-        def running(states, acts, t):
-            seen[key].append(states[:, :6].clone())
-            return states[:, 0] ** 2 + t * states[:, 4] + acts[:, 1]
-
-        return running
-
-    def terminal(states):
-        return states.sum(dim=1)
-
-    x = state.expand(7, -1)
-    expected = torch.zeros(7, dtype=torch.float64)
-    for t in range(5):
-        x = model.step(x, actions[:, t])
-        expected += cost_for("step")(x, actions[:, t], t)
-    expected += terminal(x)
-    total = model.rollout(state, actions, cost_for("rollout"), terminal)
-    torch.testing.assert_close(total, expected, rtol=1e-12, atol=1e-12)
-    for a, b in zip(seen["step"], seen["rollout"], strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    assert_rollout_is_stepping(
+        model, state, actions, lambda s, a, t: s[:, 0] ** 2 + t * s[:, 4] + a[:, 1]
+    )
     # A second call reuses the buffers and must not see the first call's data.
     again = model.rollout(state, actions, lambda s, a, t: s[:, 3], None)
     x, direct = state.expand(7, -1), torch.zeros(7, dtype=torch.float64)
@@ -263,34 +277,15 @@ def test_friction_fused_rollout_agrees_with_the_tensor_steps(history):
     state[3] = 12.0  # v_x: 4.8 m per 4 steps, so the path crosses look-ahead points
     state[-5:] = torch.tensor([0.95, 0.45, 0.8, 0.6, 3.0], dtype=torch.float64)
     actions = torch.as_tensor(rng.normal(size=(7, 4, 2)))
-    seen: dict[str, list[torch.Tensor]] = {"step": [], "rollout": []}
 
-    def cost_for(key):
-        def running(states, acts, t):
-            seen[key].append(states[:, :6].clone())
-            return states[:, 4] ** 2 + t * states[:, 5] + acts[:, 0]
+    def running(states, acts, t):
+        return states[:, 4] ** 2 + t * states[:, 5] + acts[:, 0]
 
-        return running
-
-    finals = []
-
-    def terminal(states):
-        finals.append(states.clone())
-        return states.sum(dim=1)
-
-    x, expected = state.expand(7, -1), torch.zeros(7, dtype=torch.float64)
-    for t in range(4):
-        x = model.step(x, actions[:, t])
-        expected += cost_for("step")(x, actions[:, t], t)
-    expected += terminal(x)
-    total = model.rollout(state, actions, cost_for("rollout"), terminal)
-    torch.testing.assert_close(total, expected, rtol=1e-12, atol=1e-12)
-    for a, b in zip(seen["step"], seen["rollout"], strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(finals[0], finals[1], rtol=1e-12, atol=1e-12)
+    total = assert_rollout_is_stepping(model, state, actions, running)
     flat = state.clone()
     flat[-5:-1] = 0.95
-    assert not torch.allclose(model.rollout(flat, actions, cost_for("rollout")), total)
+    flat_total = model.rollout(flat, actions, running, lambda states: states.sum(dim=1))
+    assert not torch.allclose(flat_total, total)
 
 
 def test_friction_model_steps_the_distance_and_reads_the_interpolated_friction():

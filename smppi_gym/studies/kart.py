@@ -108,6 +108,8 @@ def study_preset(
         raise ValueError(f"scenario must be one of {list(STUDY_PRESETS)}, got {scenario!r}")
     if size.laps < 1:
         raise ValueError(f"laps must be a positive integer, got {size.laps}")
+    if not (math.isfinite(size.track_margin) and size.track_margin >= 0.0):
+        raise ValueError(f"track_margin must be a distance >= 0 m, got {size.track_margin}")
     preset = load_env_preset(TUNING_PRESET if tuning else STUDY_PRESETS[scenario])
     steps = int((size.tuning_steps if tuning else size.steps) or preset.steps)
     kwargs = dict(preset.kwargs, max_episode_steps=steps)
