@@ -270,10 +270,43 @@ def agent_preset_file(name_or_path: str) -> Path:
     return _find_preset(name_or_path, "agents")[1]
 
 
+def load_agent_file(file: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """An agent preset file's tables, with its ``extends`` resolved.
+
+    ``extends = "mppi"`` (a shipped name, or a ``.toml`` path relative to the file) makes the
+    file a variant: its tables are merged over the parent's, table by table and sub-table key by
+    key (:func:`merge_tables`), so a variant holds only what differs and follows every later
+    change of its parent. Chains are allowed; a cycle, an unknown parent or a non-string
+    ``extends`` raise ``ValueError`` naming the file.
+    """
+    file = file.resolve()
+    if file in _seen:
+        chain = " -> ".join(str(f) for f in (*_seen, file))
+        raise ValueError(f"{_seen[0]}: extends forms a cycle: {chain}")
+    preset = load_toml(file)
+    parent = preset.pop("extends", None)
+    if parent is None:
+        return preset
+    if not isinstance(parent, str) or not parent:
+        raise ValueError(
+            f"{file}: extends must name an agent preset (a shipped name or a .toml path), "
+            f"got {parent!r}"
+        )
+    relative = file.parent / parent
+    try:
+        _, parent_file = _find_preset(str(relative) if relative.suffix else parent, "agents")
+    except ValueError as err:
+        raise ValueError(f"{file}: extends {parent!r}: {err}") from err
+    if not parent_file.is_file():
+        raise ValueError(f"{file}: extends {parent!r}: no such file {parent_file}")
+    return merge_tables(load_agent_file(parent_file, (*_seen, file)), preset)
+
+
 def load_agent_preset(name_or_path: str, env_id: str) -> tuple[str, dict[str, Any]]:
-    """An agent's name and resolved table, from a ``.toml`` path or a shipped preset name."""
+    """An agent's name and resolved table, from a ``.toml`` path or a shipped preset name
+    (``extends`` followed: :func:`load_agent_file`)."""
     name, file = _find_preset(name_or_path, "agents")
-    return name, resolve_agent_table(load_toml(file), env_id, str(file))
+    return name, resolve_agent_table(load_agent_file(file), env_id, str(file))
 
 
 def load_env_preset(name_or_path: str) -> EnvPreset:

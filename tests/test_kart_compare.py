@@ -16,9 +16,9 @@ from smppi_gym.agents.reference_driver import ReferenceDriver
 from smppi_gym.compare import make_specs, run_comparison
 from smppi_gym.presets import (
     EnvPreset,
+    load_agent_file,
     load_agent_preset,
     load_env_preset,
-    load_toml,
     merge_env_kwargs,
     preset_names,
     resolve_agent_table,
@@ -96,7 +96,9 @@ def test_reference_driver_kind_builds_from_its_presets():
 
 @pytest.mark.parametrize("name", ["reference_driver", "reference_driver_blind", "sac"])
 def test_kart_agent_presets_resolve_by_name_as_from_their_file(name):
-    from_file = resolve_agent_table(load_toml(ROOT / "agents" / f"{name}.toml"), KART_ID, name)
+    from_file = resolve_agent_table(
+        load_agent_file(ROOT / "agents" / f"{name}.toml"), KART_ID, name
+    )
     assert load_agent_preset(name, KART_ID) == (name, from_file)
 
 

@@ -9,6 +9,7 @@ from smppi_gym.control import MPPIConfig, config_from_dict
 from smppi_gym.presets import (
     PRESET_ROOT,
     agent_kind,
+    load_agent_file,
     load_agent_preset,
     load_env_preset,
     load_toml,
@@ -61,7 +62,7 @@ def test_the_wheel_globs_cover_every_preset_file():
 @pytest.mark.parametrize("env_id", ["smppi_gym/PendulumSwingUp-v0", "smppi_gym/KartTrack-v0"])
 @pytest.mark.parametrize("name", AGENT_PRESETS)
 def test_agent_presets_resolve_by_name_as_from_their_file(name, env_id):
-    from_file = resolve_agent_table(load_toml(ROOT / "agents" / f"{name}.toml"), env_id, name)
+    from_file = resolve_agent_table(load_agent_file(ROOT / "agents" / f"{name}.toml"), env_id, name)
     assert load_agent_preset(name, env_id) == (name, from_file)
     if agent_kind(from_file) == "mpc":  # the controller fields are valid config fields
         from smppi_gym.control import SMPPIConfig
