@@ -2,7 +2,8 @@
 
 Builds the shipped ``mppi`` and ``smppi`` presets for ``smppi_gym/KartTrack-v0`` through the
 agent factory (``--models``: the learned vehicle model with its default h = 4 and its
-paper-protocol h = 2 weights, the oracle twin, the twin compiled), drives the
+paper-protocol h = 2 weights, the friction-aware h = 2 model of the kart study, the oracle twin,
+the twin compiled), drives the
 validation scenario from a standing start with the reference driver for a few seconds so the
 states are realistic, then times ``agent.act`` on the observations that follow. Every variant
 sees the same observations, and calls are interleaved round-robin so load from other processes
@@ -73,12 +74,10 @@ def network_flops(samples: int, weights: str | None) -> dict[str, float]:
     }
 
 
-def observations(steps: int, warmup_steps: int, oracle: bool) -> list[tuple[np.ndarray, dict]]:
-    """Observations of the validation scenario after ``warmup_steps`` of the reference driver."""
-    kwargs: dict[str, Any] = {"scenario": "validation"}
-    if oracle:
-        kwargs["observation"] = "full"
-    env = gym.make(KART_ID, **kwargs)
+def observations(steps: int, warmup_steps: int, observation: str) -> list[tuple[np.ndarray, dict]]:
+    """Observations (``paper``, ``paper_mu`` or ``full``) of the validation scenario after
+    ``warmup_steps`` of the reference driver."""
+    env = gym.make(KART_ID, scenario="validation", observation=observation)
     scenario = make_scenario("validation")
     driver = ReferenceDriver(scenario.course, scenario.friction, params=scenario.params)
     driver_env = gym.make(KART_ID, scenario="validation")
@@ -96,17 +95,26 @@ def observations(steps: int, warmup_steps: int, oracle: bool) -> list[tuple[np.n
     return seen
 
 
-MODELS = ("default", "paper", "oracle", "oracle-compiled")
-"""The learned model's shipped weights (default h = 4, the paper-protocol h = 2), the oracle
-twin, and the twin compiled (``model_options = {compile = true}``)."""
+MODELS = ("default", "paper", "mu", "oracle", "oracle-compiled")
+"""The learned model's shipped weights (default h = 4, the paper-protocol h = 2, the
+friction-aware h = 2 ``vehicle_mlp_mu``), the oracle twin, and the twin compiled
+(``model_options = {compile = true}``)."""
+
+
+VARIANT = {"mu": "friction"}
+"""The shipped variant name of a ``--models`` name, where they differ."""
+
+
+def observation_of(model: str) -> str:
+    """The env observation an agent planning with ``model`` reads."""
+    return "full" if model.startswith("oracle") else "paper_mu" if model == "mu" else "paper"
 
 
 def build(method: str, samples: int, model: str) -> Any:
     _, table = load_agent_preset(method, KART_ID)
-    env_kwargs: dict[str, Any] = {"scenario": "validation"}
+    env_kwargs: dict[str, Any] = {"scenario": "validation", "observation": observation_of(model)}
     if model.startswith("oracle"):
         table = dict(table, model="oracle", model_options={"compile": model == "oracle-compiled"})
-        env_kwargs["observation"] = "full"
     elif model != "default":
         table = dict(table, model_options={"weights": f"vehicle_mlp_{model}"})
     return make_mpc_agent(
@@ -145,7 +153,7 @@ class PartTimer:
 
 
 def time_acts(
-    agents: dict[tuple[str, str, int], Any], obs: dict[bool, list], rounds: int
+    agents: dict[tuple[str, str, int], Any], obs: dict[str, list], rounds: int
 ) -> dict[tuple[str, str, int], dict[str, list[float]]]:
     """Per agent, the wall time of each act and of its parts (s), over ``rounds`` interleaved
     rounds after one warm-up act each."""
@@ -155,12 +163,12 @@ def time_acts(
     }
     for key, agent in agents.items():  # warm-up: first calls allocate the buffers and compile
         agent.reset(seed=0)
-        agent.act(*obs[key[1].startswith("oracle")][0])
+        agent.act(*obs[observation_of(key[1])][0])
         timers[key].take()
     keys = list(agents)
     for r in range(rounds):
         for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
-            o, info = obs[key[1].startswith("oracle")][r + 1]
+            o, info = obs[observation_of(key[1])][r + 1]
             start = time.perf_counter()
             agents[key].act(o, info)
             times[key]["act"].append(time.perf_counter() - start)
@@ -179,8 +187,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    kinds = sorted({m.startswith("oracle") for m in args.models})
-    obs = {oracle: observations(args.rounds + 2, 30, oracle) for oracle in kinds}
+    kinds = sorted({observation_of(m) for m in args.models})
+    obs = {kind: observations(args.rounds + 2, 30, kind) for kind in kinds}
     agents = {
         (method, model, k): build(method, k, model)
         for method in args.methods
@@ -194,7 +202,7 @@ def main() -> None:
         row: dict[str, Any] = {"method": method, "model": model, "num_samples": k}
         row.update({f"{p}_ms": 1e3 * statistics.median(ts) for p, ts in parts.items()})
         if not model.startswith("oracle"):
-            flops = network_flops(k, None if model == "default" else model)
+            flops = network_flops(k, None if model == "default" else VARIANT.get(model, model))
             row["floor_ms"] = 1e3 * flops["folded"] / rate
             row["paper_net_floor_ms"] = 1e3 * flops["paper"] / rate
             row["ratio"] = row["act_ms"] / row["floor_ms"]

@@ -1,4 +1,5 @@
-"""The threads of the compiled (numba) kernels: as many as torch's, on numba's workqueue layer.
+"""The threads of a command: the compiled (numba) kernels' (as many as torch's, on numba's
+workqueue layer) and the sample blocks of a fused rollout (:func:`map_blocks`).
 
 The kart cost and the learned model's pose update are numba ``prange`` loops over the K
 samples, run between torch ops in every horizon step. Numba's OpenMP layer is a second GNU
@@ -12,6 +13,9 @@ Python threads at once, which nothing in this package does: the runner uses proc
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor, wait
+from typing import TypeVar
 
 import numba
 import torch
@@ -38,3 +42,64 @@ def threads_for(samples: int) -> int:
     if n > 1 and numba.get_num_threads() != n:
         numba.set_num_threads(n)
     return n
+
+
+MIN_BLOCK_SAMPLES = 2048
+"""A fused rollout is split into blocks of at least this many samples: each block pays the
+per-step Python and dispatch overhead of a whole rollout (some 2-4 ms over T = 40)."""
+
+_T = TypeVar("_T")
+_pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, size, executor)
+
+
+def _executor(workers: int) -> ThreadPoolExecutor:
+    """A thread pool of at least ``workers`` threads, made anew in a forked child (whose copy
+    of the parent's pool has no threads)."""
+    global _pool
+    if _pool is None or _pool[0] != os.getpid() or _pool[1] < workers:
+        if _pool is not None and _pool[0] == os.getpid():
+            _pool[2].shutdown(wait=False)
+        _pool = (os.getpid(), workers, ThreadPoolExecutor(workers, "smppi-block"))
+    return _pool[2]
+
+
+def blocks_for(samples: int, device: torch.device) -> int:
+    """How many sample blocks a fused rollout over ``samples`` samples runs on ``device``: on
+    the CPU, as many as torch's threads but no block under :data:`MIN_BLOCK_SAMPLES`; 1
+    elsewhere (a GPU parallelises each op itself)."""
+    if device.type != "cpu":
+        return 1
+    return max(1, min(torch.get_num_threads(), samples // MIN_BLOCK_SAMPLES))
+
+
+def map_blocks(fn: Callable[[int, int, int], _T], samples: int, blocks: int) -> list[_T]:
+    """``[fn(i, start, stop) for the i-th of `blocks` even slices of range(samples)]``, run
+    at once on as many threads, each with torch's ops on one thread.
+
+    Why: the ops of a rollout over these narrow network layers do not get faster with torch's
+    own intra-op threads (on the 2-core machine a 2-thread K = 10000 kart act took 62 ms against
+    53 ms on one), but two halves of the samples on two threads do (42 ms): the ops release the
+    GIL, and the numba kernels they call are ``nogil``. So for the call's duration torch is
+    set to one thread (process-wide: other Python threads using torch meanwhile run on one
+    too) and restored after. Grad and inference mode, which are per thread, are carried over.
+    ``fn`` must be safe to call from several threads at once on disjoint slices.
+    """
+    edges = [samples * i // blocks for i in range(blocks + 1)]
+    if blocks == 1:
+        return [fn(0, 0, samples)]
+    grad, inference = torch.is_grad_enabled(), torch.is_inference_mode_enabled()
+
+    def run(i: int) -> _T:
+        with torch.inference_mode(inference), torch.set_grad_enabled(grad):
+            return fn(i, edges[i], edges[i + 1])
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rest: list[Future[_T]] = []
+    try:
+        rest = [_executor(blocks - 1).submit(run, i) for i in range(1, blocks)]
+        first = fn(0, edges[0], edges[1])
+    finally:  # every block has ended before torch gets its threads back, even on an error
+        wait(rest)
+        torch.set_num_threads(threads)
+    return [first, *(f.result() for f in rest)]

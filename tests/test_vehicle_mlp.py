@@ -318,3 +318,71 @@ def test_a_model_file_with_a_mismatched_input_size_is_refused(tmp_path):
     (tmp_path / "m.json").write_text(json.dumps(raw | {"friction_input": "yes"}))
     with pytest.raises(ValueError, match="friction_input must be true or false"):
         load_model(tmp_path / "m")
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_rollout_in_sample_blocks_on_threads_equals_one_block(monkeypatch, friction):
+    """With torch at 2 threads the CPU rollout splits the samples into 2 blocks run on 2
+    threads (torch at 1 thread meanwhile, restored after; inference mode carried over): the
+    same totals and the same per-sample running-cost states as one block on one thread."""
+    import threading
+
+    import smppi_gym.parallel as parallel
+
+    monkeypatch.setattr(parallel, "MIN_BLOCK_SAMPLES", 8)
+    net = friction_net(2) if friction else VehicleMLP(history=2).double()
+    model = LearnedVehicleModel(net, dtype=torch.float64)
+    rng = np.random.default_rng(3)
+    state = torch.as_tensor(rng.normal(size=model.state_size))
+    if friction:
+        state[-5:] = torch.tensor([0.95, 0.45, 0.8, 0.6, 3.0], dtype=torch.float64)
+    actions = torch.as_tensor(rng.normal(size=(21, 4, 2)))  # blocks of 10 and 11
+    seen: dict[int, list] = {}
+
+    def running(states, acts, t):
+        seen.setdefault(threading.get_ident(), []).append(
+            (t, states.shape[0], torch.get_num_threads(), torch.is_inference_mode_enabled())
+        )
+        return states[:, 0] ** 2 + t * states[:, 4] + acts[:, 1]
+
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        with torch.inference_mode():
+            whole = model.rollout(state, actions, running)
+        assert len(seen) == 1 and len(model._buffers) == 1
+        seen.clear()
+        torch.set_num_threads(2)
+        with torch.inference_mode():
+            blocked = model.rollout(state, actions, running)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+    torch.testing.assert_close(blocked, whole, rtol=1e-12, atol=1e-12)
+    assert len(seen) == 2 and len(model._buffers) == 2
+    calls = sorted(c for per_thread in seen.values() for c in per_thread)
+    assert calls == sorted((t, n, 1, True) for t in range(4) for n in (10, 11))
+
+
+def test_map_blocks_restores_the_thread_count_when_a_block_raises():
+    import smppi_gym.parallel as parallel
+
+    def fn(i, start, stop):
+        if i == 1:
+            raise RuntimeError("block 1 failed")
+        return start, stop
+
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert parallel.map_blocks(fn, 10, 1) == [(0, 10)]
+        with pytest.raises(RuntimeError, match="block 1 failed"):
+            parallel.map_blocks(fn, 10, 2)
+        assert torch.get_num_threads() == 2
+        assert parallel.map_blocks(lambda i, a, b: (i, a, b), 10, 3) == [
+            (0, 0, 3),
+            (1, 3, 6),
+            (2, 6, 10),
+        ]
+    finally:
+        torch.set_num_threads(threads)

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from smppi_gym.parallel import threads_for
+from smppi_gym.parallel import blocks_for, map_blocks, threads_for
 from smppi_gym.weight_files import (
     check_finite_tensors,
     file_sha256,
@@ -290,7 +290,7 @@ class LearnedVehicleModel:
             w.T.contiguous()
             for w in augment_layers(self.layers, self.history, self.pair, self.friction)
         ]
-        self._buffers: dict[str, torch.Tensor] = {}
+        self._buffers: list[dict[str, torch.Tensor]] = []  # one scratch set per sample block
 
     def predict_change(
         self, features: torch.Tensor, out: list[torch.Tensor] | None = None
@@ -333,15 +333,21 @@ class LearnedVehicleModel:
             parts += [ahead, (distance + vel[:, 0] * self.dt)[:, None]]
         return torch.cat(parts, dim=1)
 
+    @staticmethod
     def _buffer(
-        self, name: str, shape: tuple[int, ...], like: torch.Tensor, *, ones_row: bool = False
+        buffers: dict[str, torch.Tensor],
+        name: str,
+        shape: tuple[int, ...],
+        like: torch.Tensor,
+        *,
+        ones_row: bool = False,
     ) -> torch.Tensor:
-        """A reused scratch tensor (reallocated only when the shape, dtype or device change);
-        ``ones_row``: its last row (``[..., -1, :]``) is set to 1 when it is made (nothing
-        writes there)."""
-        buf = self._buffers.get(name)
+        """A reused scratch tensor of ``buffers`` (reallocated only when the shape, dtype or
+        device change); ``ones_row``: its last row (``[..., -1, :]``) is set to 1 when it is
+        made (nothing writes there)."""
+        buf = buffers.get(name)
         if buf is None or (buf.shape, buf.dtype, buf.device) != (shape, like.dtype, like.device):
-            buf = self._buffers[name] = torch.empty(shape, dtype=like.dtype, device=like.device)
+            buf = buffers[name] = torch.empty(shape, dtype=like.dtype, device=like.device)
             if ones_row:
                 buf[..., -1, :] = 1.0
         return buf
@@ -388,20 +394,53 @@ class LearnedVehicleModel:
           row kept in every hidden buffer, so each layer is one ``mm`` written straight into
           its reused buffer: ``addmm`` would first copy the bias over the whole output, which
           costs as much as the product for layers this narrow.
+        - On the CPU the samples are split into as many blocks as torch has threads (none under
+          :data:`~smppi_gym.parallel.MIN_BLOCK_SAMPLES`), rolled out at once on that many
+          threads with one torch thread each (:func:`~smppi_gym.parallel.map_blocks`: these
+          narrow ops gain nothing from torch's own threads, the blocks do), each block with its
+          own buffers; ``running_cost`` and ``terminal_cost`` are then called from several
+          threads at once on disjoint samples (:class:`~smppi_gym.envs.kart.task.KartCost` is
+          safe so). The result does not depend on the blocking.
         - The cost sees ``(K, 6)`` states ``[X, Y, psi, v_x, v_y, r]`` (a transposed view of the
           ``(6, K)`` frame: the planning state without its history, which no running cost
           reads) and ``(K, 2)`` actions (views); the terminal cost gets the full planning state.
         """
+        k = actions.shape[0]
+        blocks = blocks_for(k, actions.device)
+        while len(self._buffers) < blocks:
+            self._buffers.append({})
+
+        def block(i: int, start: int, stop: int) -> torch.Tensor:
+            return self._rollout_block(
+                self._buffers[i],
+                state,
+                actions[start:stop],
+                running_cost,
+                terminal_cost,
+            )
+
+        parts = map_blocks(block, k, blocks)
+        return parts[0] if blocks == 1 else torch.cat(parts)
+
+    def _rollout_block(
+        self,
+        buffers: dict[str, torch.Tensor],
+        state: torch.Tensor,
+        actions: torch.Tensor,
+        running_cost: Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor],
+        terminal_cost: Callable[[torch.Tensor], torch.Tensor] | None,
+    ) -> torch.Tensor:
+        """:meth:`rollout` of one block of samples, with the scratch tensors of ``buffers``."""
         k, horizon = actions.shape[0], actions.shape[1]
         h, nx, dt, like = self.history, self.net.state_dim, self.dt, actions
         rows = self.pair + self.friction + 1
-        pairs = self._buffer("pairs", (horizon + h - 1, rows, k), like, ones_row=True)
-        frame = self._buffer("frame", (POSE_DIM + nx, k), like)
+        pairs = self._buffer(buffers, "pairs", (horizon + h - 1, rows, k), like, ones_row=True)
+        frame = self._buffer(buffers, "frame", (POSE_DIM + nx, k), like)
         hidden = [
-            self._buffer(f"hidden{i}", (w.shape[0] + 1, k), like, ones_row=True)
+            self._buffer(buffers, f"hidden{i}", (w.shape[0] + 1, k), like, ones_row=True)
             for i, w in enumerate(self.augmented_layers_t[:-1])
         ]
-        delta = self._buffer("delta", (nx, k), like)
+        delta = self._buffer(buffers, "delta", (nx, k), like)
         state = state.to(like.dtype)
         past = state[POSE_DIM + nx :][: self.history_size].view(h - 1, self.pair, 1)
         pairs[: h - 1, : self.pair] = past
@@ -409,8 +448,8 @@ class LearnedVehicleModel:
             # The first layer weighs only the newest row's friction; zero, not unwritten memory
             # (0 * NaN is NaN), in the history rows.
             pairs[: h - 1, self.pair] = 0.0
-            distance = self._buffer("distance", (k,), like).fill_(float(state[-1]))
-            tmp = self._buffer("tmp", (k,), like)
+            distance = self._buffer(buffers, "distance", (k,), like).fill_(float(state[-1]))
+            tmp = self._buffer(buffers, "tmp", (k,), like)
             mu_0, mu_terms = self._friction_terms(state)
         pairs[h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx, None]
         pairs[h - 1 :, nx : self.pair] = actions.permute(1, 2, 0)
@@ -498,7 +537,7 @@ def _pose_step_at(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray, k: 
     frame[5, k] += delta[2, k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pose_step_into(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
     """:func:`_pose_step_at` for every sample."""
     for k in range(frame.shape[1]):

@@ -190,7 +190,7 @@ def _kart_cost_of(states: np.ndarray, k: int, params: tuple[Any, ...]) -> float:
     return (track_weight if off else 0.0) + speed_weight * speed + slip_weight * slip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _kart_cost_into(states: np.ndarray, out: np.ndarray, params: tuple[Any, ...]) -> None:
     """The cost of each row of ``states`` ``(K, n >= 6)`` into ``out`` ``(K,)``."""
     for k in range(states.shape[0]):
