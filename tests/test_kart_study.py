@@ -31,9 +31,10 @@ def _full_specs(scenario="validation"):
 def test_study_specs_cover_every_method_model_and_seed_at_5_laps():
     preset, specs = _full_specs()
     assert preset.seeds == (0, 1, 2)
-    # 6 MPC methods x 2 models x 3 seeds + SAC and the driver x 3 seeds
-    assert len(specs) == 6 * 2 * 3 + 2 * 3
+    # 6 MPC methods x 2 models x 3 seeds + SAC and the driver once (deterministic)
+    assert len(specs) == 6 * 2 * 3 + 2
     assert len({s.episode_id for s in specs}) == len(specs)
+    assert {s.seed for s in specs if s.agent in study.BASELINES} == {0}
     for s in specs:
         assert s.env_kwargs["n_laps"] == 5 and s.env_kwargs["scenario"] == "validation"
         assert s.env_kwargs["max_episode_steps"] == s.steps == 6000
@@ -287,3 +288,24 @@ def test_eval_env_kwargs_may_not_change_the_policy_spaces(tmp_path):
             verbose=False,
         )
     assert not (tmp_path / "p.pt").exists()
+
+
+def test_the_study_env_ignores_the_seed_so_one_baseline_run_stands_for_all():
+    """The premise of running SAC and the driver on one seed: the same actions from resets
+    with different seeds give the same observations, rewards and resets."""
+    import gymnasium as gym
+    import numpy as np
+
+    preset = study.study_preset("validation", study.StudySize())
+    actions = np.random.default_rng(0).uniform([-8.0, 0.0], [8.0, 20.0], size=(120, 2))
+    traces = []
+    for seed in (0, 1):
+        env = gym.make(study.STUDY_ENV_ID, **preset.kwargs)
+        obs, _ = env.reset(seed=seed)
+        trace = [obs]
+        for a in actions:
+            obs, reward, *_, info = env.step(a.astype(np.float32))
+            trace += [obs, np.array([reward, info["resets"]])]
+        env.close()
+        traces.append(np.concatenate([np.ravel(x) for x in trace]))
+    np.testing.assert_array_equal(traces[0], traces[1])

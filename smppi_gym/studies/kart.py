@@ -196,8 +196,13 @@ def make_specs(
     *,
     tag: str = "",
 ) -> list[EpisodeSpec]:
-    """Runner specs for method x model x seed (the baselines once, without a model);
-    ``overrides["model/method"]`` are controller-config overrides (grid point or tuned)."""
+    """Runner specs for method x model x seed; ``overrides["model/method"]`` are
+    controller-config overrides (grid point or tuned).
+
+    The baselines run once, without a model, on the first seed only: SAC (its policy's mean
+    action) and the reference driver act deterministically, and the env is deterministic (the
+    seed drives only an MPC's sampler), so further seeds would repeat the same run (they did:
+    the held-out SAC gave 4 laps, 3 resets, 90.53 s on each of seeds 0-2)."""
     specs: list[EpisodeSpec] = []
     if size.track_margin:
         tag = f"__margin{size.track_margin:g}" + tag
@@ -207,11 +212,13 @@ def make_specs(
         for model in models if is_mpc(method) else ("none",):
             extra = (overrides or {}).get(f"{model}/{method}")
             updates = agent_updates(method, model, scenario, size, extra)
+            mpc = is_mpc(method)
             specs += runner_specs(
                 preset,
                 [method],
+                seeds=None if mpc else preset.seeds[:1],
                 table_updates={method: updates},
-                tag=(f"__{model}" if is_mpc(method) else "") + tag,
+                tag=(f"__{model}" if mpc else "") + tag,
             )
     return specs
 
