@@ -209,10 +209,10 @@ def make_specs(
     if size.weights is not None:
         tag = f"__{size.weights}" + tag
     for method in methods:
-        for model in models if is_mpc(method) else ("none",):
+        mpc = is_mpc(method)
+        for model in models if mpc else ("none",):
             extra = (overrides or {}).get(f"{model}/{method}")
             updates = agent_updates(method, model, scenario, size, extra)
-            mpc = is_mpc(method)
             specs += runner_specs(
                 preset,
                 [method],
