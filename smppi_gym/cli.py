@@ -20,6 +20,7 @@ QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control
 
 def _pendulum_study(args: argparse.Namespace) -> int:
     from smppi_gym.presets import load_env_preset
+    from smppi_gym.runner.backends import Execution
     from smppi_gym.studies import pendulum as study
     from smppi_gym.studies import pendulum_failures, pendulum_tuning
 
@@ -39,6 +40,12 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         methods = list(args.methods or study.DEFAULT_METHODS)
         seeds = args.seeds or list(preset.seeds)
         steps, models = args.steps, args.models
+    execution = Execution(
+        workers=args.workers,
+        backend=args.backend,
+        address=args.address,
+        progress=not args.no_progress,
+    )
     start = time.perf_counter()
     if args.replot:
         study.write_outputs(study.load_study(out), out)
@@ -48,7 +55,7 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         # --quick is for smoke runs: any number of tuning seeds.
         min_seeds = 1 if args.quick else pendulum_tuning.MIN_TUNING_SEEDS
         overrides = pendulum_tuning.tune(
-            preset, methods, out, args.workers, steps, min_seeds=min_seeds
+            preset, methods, out, execution, steps, min_seeds=min_seeds
         )
         print((out / "tuning.json").read_text())
     study.run_study(
@@ -58,12 +65,12 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         models=models,
         seeds=seeds,
         steps=steps,
-        workers=args.workers,
+        execution=execution,
         overrides=overrides,
     )
     print((out / "table.md").read_text())
     if args.failures:
-        pendulum_failures.analyse(out, args.workers)
+        pendulum_failures.analyse(out, execution)
         print((out / "failures.md").read_text())
     print(
         f"wrote {out}/episodes.csv, table.md, costs.npz and figures in "
@@ -322,6 +329,9 @@ def _add_pendulum_study(sub: Any) -> None:
     p.add_argument(
         "--workers", type=int, default=2, help="worker processes (one torch thread each)"
     )
+    p.add_argument("--backend", default="local", choices=["local", "ray"])
+    p.add_argument("--address", help="an existing Ray cluster (with --backend ray)")
+    p.add_argument("--no-progress", action="store_true", help="no line per finished episode")
     p.add_argument("--out", default="runs/pendulum_study", help="output folder")
     p.add_argument(
         "--quick",

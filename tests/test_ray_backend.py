@@ -148,3 +148,19 @@ def test_ray_backend_starts_and_stops_its_own_local_instance(tmp_path):
         figures=False,
     )
     assert (again.ran, again.skipped) == (0, 2)  # resumed: Ray is not even started
+
+
+def test_pendulum_study_on_ray_gives_the_local_numbers(tmp_path):
+    """``pendulum-study --backend ray`` runs the same episodes as the local workers."""
+    from smppi_gym.cli import main
+
+    (tmp_path / "env.toml").write_text(ENV.replace("steps = 25", "steps = 12"))
+    common = ["pendulum-study", "--env-preset", str(tmp_path / "env.toml"), "--no-progress"]
+    common += ["--methods", "mppi", "smppi", "--seeds", "0", "--workers", "2"]
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    assert not ray.is_initialized()
+    a, b = np.load(tmp_path / "local" / "costs.npz"), np.load(tmp_path / "ray" / "costs.npz")
+    assert sorted(a.files) == sorted(b.files) and len(a.files) == 4  # 2 methods, costs + actions
+    for key in a.files:
+        np.testing.assert_array_equal(a[key], b[key])

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from hypothesis import strategies as st
 
 from smppi_gym.cli import main
 from smppi_gym.compare import NonFiniteCommandsWarning, run_comparison
+from smppi_gym.runner.backends import Execution
 
 ENV = """env_id = "smppi_gym/PendulumSwingUp-v0"
 steps = {steps}
@@ -315,3 +317,23 @@ def test_an_observation_of_the_wrong_shape_points_at_agent_env_kwargs():
     assert callable(agent_env_kwargs)
     with pytest.raises(ValueError, match=r"shape \(15,\), got \(6,\).*agent_env_kwargs"):
         check_observation(np.zeros(6), (15,), "sac")
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"backend": "dask"}, "backend must be 'local' or 'ray', got 'dask'"),
+        ({"address": "10.0.0.1:6379"}, "--address needs --backend ray"),
+        ({"workers": 0}, "workers must be at least 1, got 0"),
+    ],
+)
+def test_a_bad_execution_setting_is_refused_naming_it(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        Execution(**kwargs)
+
+
+def test_pendulum_study_refuses_an_address_without_ray_before_any_episode(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["pendulum-study", "--address", "10.0.0.1:6379", "--out", str(out)]) != 0
+    assert "--address needs --backend ray" in capsys.readouterr().err
+    assert not out.exists()

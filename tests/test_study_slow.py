@@ -5,6 +5,7 @@ import csv
 import pytest
 
 from smppi_gym.presets import load_env_preset
+from smppi_gym.runner.backends import Execution
 from smppi_gym.studies.pendulum import REQUIRED_METHODS, run_study
 
 
@@ -13,7 +14,14 @@ def test_full_length_episodes_with_the_analytic_model_swing_up(tmp_path):
     """Control run: with the true dynamics every required method stabilises from rest."""
     preset = load_env_preset("pendulum_swingup")
     preset = type(preset)(**{**preset.__dict__, "reset_options": ({"theta_dot": 0.0},)})
-    run_study(preset, tmp_path, methods=REQUIRED_METHODS, models=["analytic"], seeds=[0], workers=2)
+    run_study(
+        preset,
+        tmp_path,
+        methods=REQUIRED_METHODS,
+        models=["analytic"],
+        seeds=[0],
+        execution=Execution(workers=2),
+    )
     rows = list(csv.DictReader((tmp_path / "episodes.csv").open()))
     assert len(rows) == len(REQUIRED_METHODS)
     assert all(r["success"] == "True" for r in rows), [(r["method"], r["success"]) for r in rows]

@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -257,6 +258,45 @@ def run_ray(
             ray.shutdown()
 
 
+def check_backend(backend: str, address: str | None, workers: int) -> None:
+    """``ValueError`` naming the setting unless ``backend`` is one of :data:`BACKENDS`,
+    ``address`` comes with the Ray backend only and ``workers`` is at least 1."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address needs --backend ray")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where a study's episodes run, as one value for functions that pass it on to
+    :func:`run_episodes`: ``workers`` processes (``local``) or Ray tasks at once (``ray``, on a
+    local instance, or on the cluster at ``address``), with a progress line per episode."""
+
+    workers: int = 2
+    backend: str = "local"
+    address: str | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_backend(self.backend, self.address, self.workers)
+
+    def run(
+        self, specs: Sequence[EpisodeSpec], folder: Path
+    ) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
+        """:func:`run_episodes` with these settings."""
+        return run_episodes(
+            specs,
+            folder,
+            backend=self.backend,
+            workers=self.workers,
+            address=self.address,
+            progress=self.progress,
+        )
+
+
 def run_episodes(
     specs: Sequence[EpisodeSpec],
     folder: Path,
@@ -269,10 +309,7 @@ def run_episodes(
     """Run the specs not yet finished in ``folder`` (each episode saved there as it finishes,
     so a rerun skips it) on ``backend``. Returns the finished episodes in spec order, the
     failures (``episode_id``, ``error``) and how many episodes this call ran."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    if address is not None and backend != "ray":
-        raise ValueError("--address needs --backend ray")
+    check_backend(backend, address, max(1, workers))
     folder.mkdir(parents=True, exist_ok=True)
     episodes: dict[str, EpisodeResult] = {}
     for spec in specs:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from smppi_gym.presets import EnvPreset
-from smppi_gym.runner.backends import run_episodes
+from smppi_gym.runner.backends import Execution
 from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import EpisodeResult
 from smppi_gym.runner.specs import EpisodeSpec
@@ -115,15 +115,15 @@ def make_specs(
 def run_specs(
     specs: Sequence[EpisodeSpec],
     folder: Path,
-    workers: int,
-    progress: bool = True,
+    execution: Execution,
     source: str = "env preset",
 ) -> list[StudyEpisode]:
     """Check the specs (:func:`~smppi_gym.runner.checks.check_specs`, errors naming ``source``,
     the env preset's file, or the agent preset's), then run (or resume from ``folder``) them on
-    the comparison runner; ``ValueError`` naming the failed episodes if any failed."""
+    the comparison runner with ``execution``'s backend; ``ValueError`` naming the failed
+    episodes if any failed."""
     check_specs(specs, source)
-    episodes, failures, _ = run_episodes(specs, folder, workers=workers, progress=progress)
+    episodes, failures, _ = execution.run(specs, folder)
     if failures:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
         raise ValueError(f"{len(failures)} study episode(s) failed: {listed}")
@@ -303,12 +303,13 @@ def run_study(
     models: Sequence[str] = ("online_mlp",),
     seeds: Sequence[int] | None = None,
     steps: int | None = None,
-    workers: int = 2,
+    execution: Execution | None = None,
     overrides: dict[str, dict[str, float]] | None = None,
 ) -> list[StudyRow]:
-    """Run the study and write ``episodes.csv``, ``costs.npz``, ``table.md`` and the figure(s)."""
+    """Run the study (on ``execution``, default 2 local workers) and write ``episodes.csv``,
+    ``costs.npz``, ``table.md`` and the figure(s)."""
     specs = make_specs(preset, methods, models, seeds or preset.seeds, steps, overrides)
-    out = run_specs(specs, out_dir / "episodes", workers, source=preset.origin)
+    out = run_specs(specs, out_dir / "episodes", execution or Execution(), source=preset.origin)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [r for r, _, _ in out]
     write_csv(out_dir / "episodes.csv", results)

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from smppi_gym.runner.backends import Execution
 from smppi_gym.runner.episodes import EpisodeResult, load_episode
 from smppi_gym.runner.specs import EpisodeSpec, agent_table, fingerprint
 from smppi_gym.studies.pendulum import run_specs
@@ -87,7 +88,7 @@ def _traces(ep: EpisodeResult) -> tuple[np.ndarray, np.ndarray]:
     return states[:, 0], states[:, 1]
 
 
-def analyse(out_dir: Path, workers: int, progress: bool = True) -> list[FailureRow]:
+def analyse(out_dir: Path, execution: Execution) -> list[FailureRow]:
     """Classify the runs in ``out_dir/episodes``, replay the failing ones (resumable from
     ``out_dir/replay_episodes``) and write the outputs of the module docstring."""
     episodes = [load_episode(p) for p in sorted((out_dir / "episodes").glob("*.npz"))]
@@ -96,7 +97,7 @@ def analyse(out_dir: Path, workers: int, progress: bool = True) -> list[FailureR
     replays = [s for ep in failing for s in replay_specs(ep.spec)]
     folder = out_dir / "replay_episodes"
     if replays:
-        run_specs(replays, folder, workers, progress)
+        run_specs(replays, folder, execution)
     by_id = {
         s.episode_id: success_step(load_episode(folder / f"{s.episode_id}.npz").costs)
         for s in replays

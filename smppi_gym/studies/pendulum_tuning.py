@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from smppi_gym.presets import EnvPreset, load_agent_preset
+from smppi_gym.runner.backends import Execution
 from smppi_gym.studies.pendulum import StudyRow, make_specs, run_specs, write_csv
 
 PROTOCOL = "pendulum-tuning/2"
@@ -155,7 +156,7 @@ def tune(
     preset: EnvPreset,
     methods: Sequence[str],
     out_dir: Path,
-    workers: int,
+    execution: Execution,
     steps: int | None = None,
     *,
     min_seeds: int = MIN_TUNING_SEEDS,
@@ -178,7 +179,7 @@ def tune(
                 {m: overrides},
                 tag=f"__v2grid{k}",
             )
-    episodes = run_specs(specs, out_dir / "tuning_episodes", workers, source=preset.origin)
+    episodes = run_specs(specs, out_dir / "tuning_episodes", execution, source=preset.origin)
     rows = [r for r, _, _ in episodes]
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csv(out_dir / "tuning_episodes.csv", rows)
