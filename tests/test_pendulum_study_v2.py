@@ -32,6 +32,34 @@ def test_choose_follows_the_declared_order_successes_then_steps_then_cost():
     assert tuning.choose([table[4], score("one", 1, 999.0, 1e9)])["m"].point == "one"
 
 
+def test_grid_markdown_puts_each_point_in_grid_order_and_bolds_the_chosen_one(tmp_path):
+    _, table = load_agent_preset("smppi", ENV_ID)
+    points = tuning.method_grid(table)
+    scores = [
+        tuning.GridScore(
+            "smppi",
+            json.dumps(p, sort_keys=True),
+            "{}",
+            21,
+            k,
+            math.inf if k == 0 else 100.0 + k,
+            1.0,
+        )
+        for k, p in enumerate(reversed(points))  # stored out of grid order
+    ]
+    tuning.write_grid(tmp_path, scores)
+    lines = (tmp_path / "tuning_grid.md").read_text().splitlines()
+    assert lines[0].count("|") == 2 + 8 + 1 and len(lines) == 3
+    cells = [c.strip() for c in lines[2].split("|")[1:-1]]
+    assert cells[:2] == ["smppi", "derivative_scale (1, 2)"]
+    # Grid order is the reverse of the storage order; the most successes (7) wins.
+    assert cells[2:] == [
+        "**7/21 (107)**",
+        *(f"{k}/21 ({100 + k})" for k in range(6, 0, -1)),
+        "0/21",
+    ]
+
+
 def test_every_method_gets_an_eight_point_grid_over_its_own_knobs():
     for method in DEFAULT_METHODS:
         _, table = load_agent_preset(method, ENV_ID)
@@ -111,6 +139,7 @@ def test_quick_v2_tuning_study_and_failure_replays_end_to_end(tmp_path):
         "tuning_episodes.csv",
         "tuning_grid.csv",
         "tuning_grid.json",
+        "tuning_grid.md",
         "tuning.json",
         "episodes.csv",
         "table.md",

@@ -14,10 +14,11 @@ Declared before any run:
 - **Score** (:func:`score_key`): the most successes first, then the fewest mean steps to
   success, then the lowest total state cost over all the point's episodes.
 
-Outputs: ``tuning_episodes.csv`` (every episode), ``tuning_grid.csv`` and ``tuning_grid.json``
-(every grid point's score) and ``tuning.json`` (``{"protocol", "score", "chosen": {method:
-{"overrides", "point", ...}}}``): the file ``pendulum-study --tuned`` reads, in the same
-``chosen -> overrides`` form as the first edition's ``docs/results/pendulum_tuning.json``.
+Outputs: ``tuning_episodes.csv`` (every episode), ``tuning_grid.csv``, ``tuning_grid.json``
+and ``tuning_grid.md`` (every grid point's score) and ``tuning.json`` (``{"protocol", "score",
+"chosen": {method: {"overrides", "point", ...}}}``): the file ``pendulum-study --tuned`` reads,
+in the same ``chosen -> overrides`` form as the first edition's
+``docs/results/pendulum_tuning.json``.
 """
 
 from __future__ import annotations
@@ -212,7 +213,7 @@ def _numbers(s: GridScore) -> dict[str, Any]:
 
 def write_grid(out_dir: Path, scores: Sequence[GridScore]) -> None:
     """Every grid point's score: ``tuning_grid.csv`` and ``tuning_grid.json`` (ranked per
-    method, best first)."""
+    method, best first) and ``tuning_grid.md`` (:func:`grid_markdown`)."""
     ranked = sorted(scores, key=lambda s: (s.method, score_key(s)))
     with (out_dir / "tuning_grid.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(asdict(ranked[0]).keys()))
@@ -223,6 +224,36 @@ def write_grid(out_dir: Path, scores: Sequence[GridScore]) -> None:
         for i, s in _ranks(ranked)
     ]
     (out_dir / "tuning_grid.json").write_text(json.dumps(doc, indent=2))
+    (out_dir / "tuning_grid.md").write_text(grid_markdown(doc))
+
+
+def grid_markdown(doc: Sequence[dict[str, Any]]) -> str:
+    """``tuning_grid.json``'s content as one row per method: its own knob, then a cell per grid
+    point in the order of :func:`method_grid` (noise multiplier, then lambda, then the own knob's
+    low and high value), "successes/episodes (mean steps to success)", the chosen point bold."""
+    by_method: dict[str, list[dict[str, Any]]] = {}
+    for row in doc:
+        by_method.setdefault(row["method"], []).append(row)
+    names = [k for k, _ in COMMON_KNOBS]
+    heads = [
+        f"σ ×{noise:g}, λ = {lam:g}, {level}"
+        for noise, lam, level in itertools.product(*(v for _, v in COMMON_KNOBS), ("low", "high"))
+    ]
+    lines = [
+        "| method | own knob (low, high) | " + " | ".join(heads) + " |",
+        "|---|---|" + "---|" * len(heads),
+    ]
+    for method, rows in by_method.items():
+        own = next(k for k in rows[0]["point"] if k not in names)
+        ordered = sorted(rows, key=lambda r: [r["point"][k] for k in (*names, own)])
+        low, high = ordered[0]["point"][own], ordered[1]["point"][own]
+        cells = []
+        for r in ordered:
+            steps = "" if r["mean_steps"] is None else f" ({r['mean_steps']:.0f})"
+            cell = f"{r['successes']}/{r['episodes']}{steps}"
+            cells.append(f"**{cell}**" if r["rank"] == 1 else cell)
+        lines.append(f"| {method} | {own} ({low:g}, {high:g}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _ranks(ranked: Sequence[GridScore]) -> list[tuple[int, GridScore]]:
