@@ -163,3 +163,25 @@ def test_quick_v2_tuning_study_and_failure_replays_end_to_end(tmp_path):
     assert len(list((out / "replay_episodes").glob("*.npz"))) == 8
     table = (out / "table.md").read_text()
     assert "0/2" in table and "per seed" in table
+
+
+def test_fail_vs_success_pairs_runs_of_one_seed_and_one_grid_point():
+    from types import SimpleNamespace
+
+    def run(episode_id):
+        return SimpleNamespace(
+            spec=SimpleNamespace(agent=episode_id.split("__")[0], episode_id=episode_id)
+        )
+
+    ids = [
+        "smppi__online_mlp__v2grid0__s100__o0",  # the only failure of grid point 0 ...
+        "smppi__online_mlp__v2grid1__s100__o1",  # ... has no success at its own point and seed
+        "smppi__online_mlp__v2grid2__s101__o0",
+        "smppi__online_mlp__v2grid2__s101__o3",
+        "mppi__online_mlp__v2grid2__s101__o4",  # another method
+    ]
+    kinds = dict(zip(ids, ["stuck", "success", "late", "success", "success"], strict=True))
+    pair = failures.fail_vs_success_pair([run(i) for i in ids], kinds)
+    assert pair is not None
+    assert [ep.spec.episode_id for ep in pair] == [ids[2], ids[3]]
+    assert failures.fail_vs_success_pair([run(i) for i in ids[:2]], kinds) is None

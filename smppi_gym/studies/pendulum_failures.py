@@ -18,8 +18,10 @@ costs: ``costs[t]`` is the cost of the state before step t) by this rule, first 
 with the same seed, start and controller setting: with the analytic model (is it the
 controller?) and with the online model's data replaced by an equally long exploratory data set
 (uniform states and torques, fitted at the start, no online learning: is it the data?). It
-writes ``failures.csv``, ``failures.md`` and, where one seed has an SMPPI success and an SMPPI
-failure, ``pendulum_smppi_fail_vs_success.png`` (torque and theta over time).
+writes ``failures.csv``, ``failures.md`` and ``pendulum_smppi_fail_vs_success.png`` (torque and
+theta over time of a failing and a succeeding SMPPI run with the same seed and setting: from
+the study's runs, or, when SMPPI never fails there, from its tuning runs, which the note at the
+end of ``failures.md`` then says).
 """
 
 from __future__ import annotations
@@ -34,10 +36,11 @@ import numpy as np
 from smppi_gym.runner.backends import Execution
 from smppi_gym.runner.episodes import EpisodeResult, load_episode
 from smppi_gym.runner.specs import EpisodeSpec, agent_table, fingerprint
-from smppi_gym.studies.pendulum import run_specs
+from smppi_gym.studies.pendulum import run_specs, study_row
 from smppi_gym.suites.pendulum import SUCCESS_COST, success_step
 
 CLASSES = ("success", "late", "stuck", "limit_cycle", "other")
+FAIL_VS_SUCCESS = "pendulum_smppi_fail_vs_success.png"
 TAIL = 200
 LATE_MIN = 20
 
@@ -114,14 +117,47 @@ def analyse(out_dir: Path, execution: Execution) -> list[FailureRow]:
         )
         for ep in failing
     ]
-    write_failures(out_dir, rows, kinds)
-    plot_fail_vs_success(episodes, kinds, out_dir / "pendulum_smppi_fail_vs_success.png")
+    write_failures(out_dir, rows, kinds, _figure_note(out_dir, episodes, kinds, execution))
     return rows
 
 
-def write_failures(out_dir: Path, rows: Sequence[FailureRow], kinds: dict[str, str]) -> None:
+def _figure_note(
+    out_dir: Path, episodes: Sequence[EpisodeResult], kinds: dict[str, str], execution: Execution
+) -> str:
+    """Draw :data:`FAIL_VS_SUCCESS` and say which runs it shows; a failing tuning run is
+    replayed like the study's (into ``out_dir/replay_episodes``) and the note gives both
+    outcomes."""
+    found = smppi_pair(out_dir, episodes, kinds)
+    if found is None:
+        return f"No `{FAIL_VS_SUCCESS}`: no SMPPI run failed, in the study or in its tuning runs."
+    pair, pair_kinds, where = found
+    plot_fail_vs_success(pair, pair_kinds, where, out_dir / FAIL_VS_SUCCESS)
+    bad, good = (ep.spec.episode_id for ep in pair)
+    note = f"`{FAIL_VS_SUCCESS}`: SMPPI runs `{bad}` ({pair_kinds[bad]}) and `{good}` (success), "
+    note += f"from {where}."
+    if bad in kinds:  # a study run: its replays are in the table above
+        return note
+    replays = replay_specs(pair[0].spec)
+    folder = out_dir / "replay_episodes"
+    run_specs(replays, folder, execution)
+    analytic, explored = (
+        success_step(load_episode(folder / f"{s.episode_id}.npz").costs) for s in replays
+    )
+    return (
+        f"{note} Its replays (success, steps to it): analytic model {_outcome(analytic)}, "
+        f"exploratory data {_outcome(explored)}."
+    )
+
+
+def _outcome(steps: int) -> str:
+    return f"yes ({steps})" if steps >= 0 else "no"
+
+
+def write_failures(
+    out_dir: Path, rows: Sequence[FailureRow], kinds: dict[str, str], note: str = ""
+) -> None:
     """``failures.csv`` (one row per failing run) and ``failures.md`` (the class counts per
-    method, then the failing runs with their replays)."""
+    method, then the failing runs with their replays, then ``note``)."""
     with (out_dir / "failures.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=[fl for fl in FailureRow.__dataclass_fields__])
         writer.writeheader()
@@ -138,38 +174,60 @@ def write_failures(out_dir: Path, rows: Sequence[FailureRow], kinds: dict[str, s
         "| exploratory data |",
         "|---|---|---|---|---|---|---|",
     ]
-    step = lambda n: f"yes ({n})" if n >= 0 else "no"  # noqa: E731
     md += [
         f"| {r.method} | {r.seed} | {r.theta_dot0:+.0f} | {r.kind} | {r.final_torque_mean:+.2f} "
-        f"| {step(r.analytic_steps)} | {step(r.explored_steps)} |"
+        f"| {_outcome(r.analytic_steps)} | {_outcome(r.explored_steps)} |"
         for r in rows
     ]
+    if note:
+        md += ["", note]
     (out_dir / "failures.md").write_text("\n".join(md) + "\n")
+
+
+def _run_group(ep: EpisodeResult) -> str:
+    """The episode id without its start (``__o<i>``): method, model, grid point if any, seed."""
+    return ep.spec.episode_id.rsplit("__o", 1)[0]
 
 
 def fail_vs_success_pair(
     episodes: Sequence[EpisodeResult], kinds: dict[str, str], method: str = "smppi"
 ) -> tuple[EpisodeResult, EpisodeResult] | None:
-    """A failing and a succeeding run of ``method`` on the same seed (the first such seed)."""
-    runs = [ep for ep in episodes if ep.spec.agent == method]
-    for seed in sorted({ep.spec.seed for ep in runs}):
-        fail = [
-            ep for ep in runs if ep.spec.seed == seed and kinds[ep.spec.episode_id] != "success"
-        ]
-        ok = [ep for ep in runs if ep.spec.seed == seed and kinds[ep.spec.episode_id] == "success"]
+    """A failing and a succeeding run of ``method`` with the same seed and setting (the first
+    such seed, or seed and grid point for tuning runs), or None."""
+    groups: dict[str, list[EpisodeResult]] = {}
+    for ep in episodes:
+        if ep.spec.agent == method:
+            groups.setdefault(_run_group(ep), []).append(ep)
+    for _, runs in sorted(groups.items()):
+        fail = [ep for ep in runs if kinds[ep.spec.episode_id] != "success"]
+        ok = [ep for ep in runs if kinds[ep.spec.episode_id] == "success"]
         if fail and ok:
             return fail[0], ok[0]
     return None
 
 
-def plot_fail_vs_success(
-    episodes: Sequence[EpisodeResult], kinds: dict[str, str], path: Path
-) -> bool:
-    """Torque and wrapped theta over time of :func:`fail_vs_success_pair`; False (no file)
-    when no seed has both."""
+def smppi_pair(
+    out_dir: Path, episodes: Sequence[EpisodeResult], kinds: dict[str, str]
+) -> tuple[tuple[EpisodeResult, EpisodeResult], dict[str, str], str] | None:
+    """The SMPPI pair of the study's runs, else (SMPPI never failing there) of its tuning runs
+    in ``out_dir/tuning_episodes``, with the classes and where it comes from."""
     pair = fail_vs_success_pair(episodes, kinds)
+    if pair is not None:
+        return pair, kinds, "the study's runs"
+    tuning = [load_episode(p) for p in sorted((out_dir / "tuning_episodes").glob("smppi__*.npz"))]
+    tuning_kinds = {ep.spec.episode_id: classify(*_traces(ep), ep.costs) for ep in tuning}
+    pair = fail_vs_success_pair(tuning, tuning_kinds)
     if pair is None:
-        return False
+        return None
+    setting = study_row(pair[0]).overrides
+    return pair, tuning_kinds, f"the tuning runs (SMPPI never failed in the study), at {setting}"
+
+
+def plot_fail_vs_success(
+    pair: tuple[EpisodeResult, EpisodeResult], kinds: dict[str, str], where: str, path: Path
+) -> None:
+    """Torque and wrapped theta over time of a failing and a succeeding run (``pair``, from
+    :func:`smppi_pair`); ``where`` goes in the title."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -191,8 +249,10 @@ def plot_fail_vs_success(
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"SMPPI, one failing and one succeeding run on seed {pair[0].spec.seed}")
+    fig.suptitle(
+        f"SMPPI, one failing and one succeeding run on seed {pair[0].spec.seed}\nfrom {where}",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return True
