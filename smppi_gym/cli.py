@@ -91,6 +91,8 @@ def _kart_study(args: argparse.Namespace) -> int:
         size = dataclasses.replace(size, track_margin=args.track_margin)
     if args.weights:
         size = dataclasses.replace(size, weights=args.weights)
+    if args.compile_oracle:
+        size = dataclasses.replace(size, compile_oracle=True)
     seeds = args.seeds or ([0] if args.quick else None)
     out = Path(args.out)
     start = time.perf_counter()
@@ -394,6 +396,11 @@ def _add_kart_study(sub: Any) -> None:
         default=None,
         help="the learned rows plan with this shipped vehicle model, e.g. vehicle_mlp_mu (the "
         "friction-aware one, beyond the paper); default: the default model",
+    )
+    k.add_argument(
+        "--compile-oracle",
+        action="store_true",
+        help="the oracle rows torch.compile the plant's twin (2.5-3x faster per act)",
     )
     k.add_argument("--out", default="runs/kart_study", help="output folder")
     k.add_argument(

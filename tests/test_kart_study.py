@@ -85,6 +85,29 @@ def test_appendix_sets_v_ref_on_cost_initial_action_and_driver():
         study.agent_updates("mppi", "analytic", "validation", study.StudySize())
 
 
+def test_compile_oracle_compiles_the_oracle_rows_twin_and_nothing_else():
+    from smppi_gym.agents.factory import make_agent_from_table
+    from smppi_gym.runner.specs import agent_table
+
+    size = study.StudySize(compile_oracle=True)
+    preset = study.study_preset("validation", size)
+    specs = study.make_specs(preset, ["smppi", "sac"], ["learned", "oracle"], "validation", size)
+    plain = study.make_specs(preset, ["smppi"], ["oracle"], "validation", study.StudySize())
+    oracle = [s for s in specs if s.table_updates.get("model") == "oracle"]
+    learned = [s for s in specs if s.table_updates.get("model") == "learned"]
+    assert oracle and learned
+    assert all(s.table_updates["model_options"] == {"compile": True} for s in oracle)
+    assert all("model_options" not in s.table_updates for s in learned + plain)
+    # The compiled rows are other episodes to the runner: a plain run's files are not reused.
+    assert {s.fingerprint for s in oracle}.isdisjoint({s.fingerprint for s in plain})
+    for spec, compiled in ((oracle[0], True), (plain[0], False)):
+        agent = make_agent_from_table(spec.env_id, agent_table(spec), env_kwargs=spec.env_kwargs)
+        twin = agent.controller.dynamics.__self__.twin  # type: ignore[attr-defined]
+        assert (
+            twin._substep != twin._substep_eager
+        ) is compiled  # a bound method is new per access
+
+
 def test_track_margin_reaches_every_mpc_cost_and_keeps_its_episodes_apart():
     size = study.StudySize(track_margin=1.0)
     preset = study.study_preset("validation", size)

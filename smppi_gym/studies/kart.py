@@ -77,7 +77,10 @@ class StudySize:
     that far inside the edge (``--track-margin``; its episodes are kept apart by a tag).
     ``weights``: the learned rows plan with this shipped vehicle model (a stem in
     ``smppi_gym/models/weights/``, e.g. ``vehicle_mlp_mu``, the friction-aware one beyond the
-    paper, which also sets the ``paper_mu`` observation); ``None``: the default model."""
+    paper, which also sets the ``paper_mu`` observation); ``None``: the default model.
+    ``compile_oracle``: the oracle rows ``torch.compile`` the plant's twin (about 2.5-3x faster
+    per act on the CPU, the same trajectories up to float rounding; each worker compiles once,
+    minutes on a small machine unless the compile cache is warm)."""
 
     laps: int = 5
     steps: int | None = None
@@ -86,6 +89,7 @@ class StudySize:
     tuning_steps: int | None = None
     track_margin: float = 0.0
     weights: str | None = None
+    compile_oracle: bool = False
 
 
 QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60)
@@ -180,6 +184,8 @@ def agent_updates(
     updates: dict[str, Any] = {"model": model, "config": config, "cost": cost}
     if model == "oracle":
         updates["env_kwargs"] = {"observation": "full"}
+        if size.compile_oracle:
+            updates["model_options"] = {"compile": True}
     elif size.weights is not None:
         updates["model_options"] = {"weights": size.weights}
         updates["env_kwargs"] = {"observation": learned_observation(size.weights)}
