@@ -18,10 +18,14 @@ from smppi_gym.runner.episodes import load_episode
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs /proc")
 
-ENV = """env_id = "smppi_gym/PendulumSwingUp-v0"
+# 30 episodes of a few seconds each: the run lasts long enough that no test's signal can come
+# after its end, even with the test process starved on a loaded machine (with 9 episodes the
+# Ctrl-C test once saw the run finish first). The tests stop it early, so this costs no time.
+EPISODES = 30
+ENV = f"""env_id = "smppi_gym/PendulumSwingUp-v0"
 steps = 1000
-seeds = [0, 1, 2]
-reset_options = [{ theta_dot = -1.0 }, { theta_dot = 0.0 }, { theta_dot = 1.0 }]
+seeds = {list(range(EPISODES // 3))}
+reset_options = [{{ theta_dot = -1.0 }}, {{ theta_dot = 0.0 }}, {{ theta_dot = 1.0 }}]
 """
 MPPI = """[default]
 controller = "mppi"
@@ -161,8 +165,8 @@ def test_sigkill_of_a_ray_comparison_leaves_no_ray_process_after_a_minute(tmp_pa
 
 
 def test_ctrl_c_prints_one_line_and_keeps_the_finished_episodes(tmp_path):
-    # K = 1000 keeps each episode a few seconds long, so the run cannot finish between the
-    # first saved episode and the signal (at K = 32 it sometimes did on an idle machine).
+    # K = 1000 keeps each episode a few seconds long (at K = 32 the run sometimes finished
+    # between the first saved episode and the signal on an idle machine).
     proc = start_compare(tmp_path, 1000, "--workers", "2")
     folder = tmp_path / "out" / "episodes"
     wait_for(lambda: len(list(folder.glob("*.npz"))) >= 1, 180, "a finished episode", proc)
@@ -174,7 +178,7 @@ def test_ctrl_c_prints_one_line_and_keeps_the_finished_episodes(tmp_path):
     lines = [line for line in err.splitlines() if line.strip()]
     assert lines == [f"smppi-gym: interrupted; finished episodes are kept in {tmp_path / 'out'}"]
     kept = sorted(folder.glob("*.npz"))
-    assert 1 <= len(kept) < 9
+    assert 1 <= len(kept) < EPISODES
     for path in kept:
         assert len(load_episode(path).costs) > 0
     time.sleep(1.0)
