@@ -19,8 +19,8 @@ ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs /proc")
 
 # 30 episodes of a few seconds each: the run lasts long enough that no test's signal can come
-# after its end, even with the test process starved on a loaded machine (with 9 episodes the
-# Ctrl-C test once saw the run finish first). The tests stop it early, so this costs no time.
+# after its end, even with the test process starved on a loaded machine. The tests stop it
+# early, so this costs no time.
 EPISODES = 30
 ENV = f"""env_id = "smppi_gym/PendulumSwingUp-v0"
 steps = 1000
@@ -81,8 +81,21 @@ def start_compare(tmp_path: Path, samples: int, *extra: str) -> subprocess.Popen
     argv += [str(tmp_path / "env.toml"), "--agents", str(tmp_path / "mppi_k.toml")]
     argv += ["--out", str(tmp_path / "out"), "--no-figures", *extra]
     return subprocess.Popen(
-        argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        argv,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
     )
+
+
+def _default_sigint() -> None:
+    """A shell without job control starts background jobs with SIGINT ignored, and Python keeps
+    an ignored SIGINT ignored: under ``.ci/run &`` the Ctrl-C test's signal did nothing and the
+    run finished with 0. The child starts with the default disposition instead, as from a
+    terminal."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def wait_for(condition, timeout: float, what: str, proc: subprocess.Popen[str]) -> None:
