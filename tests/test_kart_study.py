@@ -103,9 +103,8 @@ def test_compile_oracle_compiles_the_oracle_rows_twin_and_nothing_else():
     for spec, compiled in ((oracle[0], True), (plain[0], False)):
         agent = make_agent_from_table(spec.env_id, agent_table(spec), env_kwargs=spec.env_kwargs)
         twin = agent.controller.dynamics.__self__.twin  # type: ignore[attr-defined]
-        assert (
-            twin._substep != twin._substep_eager
-        ) is compiled  # a bound method is new per access
+        # != rather than "is not": a bound method is a new object at every access.
+        assert (twin._substep != twin._substep_eager) is compiled
 
 
 def test_track_margin_reaches_every_mpc_cost_and_keeps_its_episodes_apart():

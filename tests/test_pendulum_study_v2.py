@@ -163,6 +163,10 @@ def test_quick_v2_tuning_study_and_failure_replays_end_to_end(tmp_path):
     assert len(list((out / "replay_episodes").glob("*.npz"))) == 8
     table = (out / "table.md").read_text()
     assert "0/2" in table and "per seed" in table
+    # No SMPPI run succeeds in 12 steps, in the study or its tuning: no figure; the note says so.
+    note = (out / "failures.md").read_text().strip().splitlines()[-1]
+    assert note.startswith("No `pendulum_smppi_fail_vs_success.png`")
+    assert not (out / "pendulum_smppi_fail_vs_success.png").exists()
 
 
 def test_fail_vs_success_pairs_runs_of_one_seed_and_one_grid_point():

@@ -150,16 +150,27 @@ def test_ray_backend_starts_and_stops_its_own_local_instance(tmp_path):
     assert (again.ran, again.skipped) == (0, 2)  # resumed: Ray is not even started
 
 
-def test_pendulum_study_on_ray_gives_the_local_numbers(tmp_path):
-    """``pendulum-study --backend ray`` runs the same episodes as the local workers."""
+def test_pendulum_study_on_ray_gives_the_local_numbers(tmp_path, monkeypatch):
+    """``pendulum-study --backend ray`` runs its episodes as Ray tasks, with the local numbers."""
     from smppi_gym.cli import main
+    from smppi_gym.runner import backends
+
+    ray_runs = []
+
+    def counting_run_ray(specs, *args, **kwargs):
+        ray_runs.append(len(specs))
+        return real_run_ray(specs, *args, **kwargs)
+
+    real_run_ray = backends.run_ray
+    monkeypatch.setattr(backends, "run_ray", counting_run_ray)
 
     (tmp_path / "env.toml").write_text(ENV.replace("steps = 25", "steps = 12"))
     common = ["pendulum-study", "--env-preset", str(tmp_path / "env.toml"), "--no-progress"]
     common += ["--methods", "mppi", "smppi", "--seeds", "0", "--workers", "2"]
     assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert ray_runs == []
     assert main([*common, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
-    assert not ray.is_initialized()
+    assert ray_runs == [2] and not ray.is_initialized()
     a, b = np.load(tmp_path / "local" / "costs.npz"), np.load(tmp_path / "ray" / "costs.npz")
     assert sorted(a.files) == sorted(b.files) and len(a.files) == 4  # 2 methods, costs + actions
     for key in a.files:

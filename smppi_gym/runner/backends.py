@@ -258,15 +258,13 @@ def run_ray(
             ray.shutdown()
 
 
-def check_backend(backend: str, address: str | None, workers: int) -> None:
-    """``ValueError`` naming the setting unless ``backend`` is one of :data:`BACKENDS`,
-    ``address`` comes with the Ray backend only and ``workers`` is at least 1."""
+def check_backend(backend: str, address: str | None) -> None:
+    """``ValueError`` naming the setting unless ``backend`` is one of :data:`BACKENDS` and
+    ``address`` comes with the Ray backend only."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if address is not None and backend != "ray":
         raise ValueError("--address needs --backend ray")
-    if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
 
 
 @dataclass(frozen=True)
@@ -281,7 +279,9 @@ class Execution:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        check_backend(self.backend, self.address, self.workers)
+        check_backend(self.backend, self.address)
+        if self.workers < 1:
+            raise ValueError(f"workers must be at least 1, got {self.workers}")
 
     def run(
         self, specs: Sequence[EpisodeSpec], folder: Path
@@ -309,7 +309,7 @@ def run_episodes(
     """Run the specs not yet finished in ``folder`` (each episode saved there as it finishes,
     so a rerun skips it) on ``backend``. Returns the finished episodes in spec order, the
     failures (``episode_id``, ``error``) and how many episodes this call ran."""
-    check_backend(backend, address, max(1, workers))
+    check_backend(backend, address)
     folder.mkdir(parents=True, exist_ok=True)
     episodes: dict[str, EpisodeResult] = {}
     for spec in specs:

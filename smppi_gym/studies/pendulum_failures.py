@@ -41,6 +41,7 @@ from smppi_gym.suites.pendulum import SUCCESS_COST, success_step
 
 CLASSES = ("success", "late", "stuck", "limit_cycle", "other")
 FAIL_VS_SUCCESS = "pendulum_smppi_fail_vs_success.png"
+FIGURE_METHOD = "smppi"
 TAIL = 200
 LATE_MIN = 20
 
@@ -84,6 +85,26 @@ def replay_specs(spec: EpisodeSpec) -> tuple[EpisodeSpec, EpisodeSpec]:
     return out[0], out[1]
 
 
+def replay_outcomes(
+    specs: Sequence[EpisodeSpec], out_dir: Path, execution: Execution
+) -> dict[str, tuple[int, int]]:
+    """Run both replays of each spec (:func:`replay_specs`; resumable from
+    ``out_dir/replay_episodes``): episode id -> steps to success of the analytic-model and of
+    the exploratory-data replay (-1: no success)."""
+    replays = [r for spec in specs for r in replay_specs(spec)]
+    folder = out_dir / "replay_episodes"
+    if replays:
+        run_specs(replays, folder, execution)
+    steps = {
+        r.episode_id: success_step(load_episode(folder / f"{r.episode_id}.npz").costs)
+        for r in replays
+    }
+    return {
+        s.episode_id: (steps[f"{s.episode_id}__analytic"], steps[f"{s.episode_id}__explored"])
+        for s in specs
+    }
+
+
 def _traces(ep: EpisodeResult) -> tuple[np.ndarray, np.ndarray]:
     if ep.states is None:
         raise ValueError(f"{ep.spec.episode_id}: the episode has no states to classify")
@@ -97,14 +118,7 @@ def analyse(out_dir: Path, execution: Execution) -> list[FailureRow]:
     episodes = [load_episode(p) for p in sorted((out_dir / "episodes").glob("*.npz"))]
     kinds = {ep.spec.episode_id: classify(*_traces(ep), ep.costs) for ep in episodes}
     failing = [ep for ep in episodes if kinds[ep.spec.episode_id] != "success"]
-    replays = [s for ep in failing for s in replay_specs(ep.spec)]
-    folder = out_dir / "replay_episodes"
-    if replays:
-        run_specs(replays, folder, execution)
-    by_id = {
-        s.episode_id: success_step(load_episode(folder / f"{s.episode_id}.npz").costs)
-        for s in replays
-    }
+    outcomes = replay_outcomes([ep.spec for ep in failing], out_dir, execution)
     rows = [
         FailureRow(
             method=ep.spec.agent,
@@ -112,8 +126,8 @@ def analyse(out_dir: Path, execution: Execution) -> list[FailureRow]:
             theta_dot0=float(ep.spec.options.get("theta_dot", np.nan)),
             kind=kinds[ep.spec.episode_id],
             final_torque_mean=float(ep.actions[-TAIL:, 0].mean()),
-            analytic_steps=by_id[f"{ep.spec.episode_id}__analytic"],
-            explored_steps=by_id[f"{ep.spec.episode_id}__explored"],
+            analytic_steps=outcomes[ep.spec.episode_id][0],
+            explored_steps=outcomes[ep.spec.episode_id][1],
         )
         for ep in failing
     ]
@@ -137,12 +151,7 @@ def _figure_note(
     note += f"from {where}."
     if bad in kinds:  # a study run: its replays are in the table above
         return note
-    replays = replay_specs(pair[0].spec)
-    folder = out_dir / "replay_episodes"
-    run_specs(replays, folder, execution)
-    analytic, explored = (
-        success_step(load_episode(folder / f"{s.episode_id}.npz").costs) for s in replays
-    )
+    analytic, explored = replay_outcomes([pair[0].spec], out_dir, execution)[bad]
     return (
         f"{note} Its replays (success, steps to it): analytic model {_outcome(analytic)}, "
         f"exploratory data {_outcome(explored)}."
@@ -190,7 +199,7 @@ def _run_group(ep: EpisodeResult) -> str:
 
 
 def fail_vs_success_pair(
-    episodes: Sequence[EpisodeResult], kinds: dict[str, str], method: str = "smppi"
+    episodes: Sequence[EpisodeResult], kinds: dict[str, str], method: str = FIGURE_METHOD
 ) -> tuple[EpisodeResult, EpisodeResult] | None:
     """A failing and a succeeding run of ``method`` with the same seed and setting (the first
     such seed, or seed and grid point for tuning runs), or None."""
@@ -214,7 +223,8 @@ def smppi_pair(
     pair = fail_vs_success_pair(episodes, kinds)
     if pair is not None:
         return pair, kinds, "the study's runs"
-    tuning = [load_episode(p) for p in sorted((out_dir / "tuning_episodes").glob("smppi__*.npz"))]
+    paths = sorted((out_dir / "tuning_episodes").glob(f"{FIGURE_METHOD}__*.npz"))
+    tuning = [load_episode(p) for p in paths]
     tuning_kinds = {ep.spec.episode_id: classify(*_traces(ep), ep.costs) for ep in tuning}
     pair = fail_vs_success_pair(tuning, tuning_kinds)
     if pair is None:
