@@ -15,6 +15,9 @@ from typing import Any
 TRAIN_RL_ENV_PRESET = "pendulum_swingup"
 RESUMABLE = ("compare", "pendulum-study")
 """Subcommands that keep each finished episode on disk, so a rerun resumes."""
+KART_TUNING_RULES = ("lap-time", "smooth")
+"""``kart-study --tuning-rule`` (the keys of ``studies.kart.TUNING_RULES``; named here so the
+parser is built without importing the study)."""
 QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
 
 
@@ -107,10 +110,12 @@ def _kart_study(args: argparse.Namespace) -> int:
     }
     if args.tune:
         methods = [m for m in (args.methods or study.MPC_METHODS) if study.is_mpc(m)]
-        tuned = study.tune(out, methods=methods, seeds=args.tuning_seeds, **common)
+        tuned = study.tune(
+            out, methods=methods, seeds=args.tuning_seeds, rule=args.tuning_rule, **common
+        )
         print(json.dumps(tuned["chosen"], indent=2))
         print(
-            f"wrote {out / args.scenario}/tuning.csv and tuning.json in "
+            f"wrote {out / args.scenario}/tuning.csv and {study.tuning_file(args.tuning_rule)} in "
             f"{time.perf_counter() - start:.0f} s"
         )
         return 0
@@ -408,6 +413,14 @@ def _add_kart_study(sub: Any) -> None:
     )
     k.add_argument("--tune", action="store_true", help="run the tuning grid instead")
     k.add_argument("--tuning-seeds", nargs="+", type=int, help="override the tuning seeds")
+    k.add_argument(
+        "--tuning-rule",
+        choices=KART_TUNING_RULES,
+        default="lap-time",
+        help="how --tune picks each method's point: lap-time (the declared protocol, "
+        "tuning.json) or smooth (lap times within 2%% of the best tie, the smoothest wins; "
+        "tuning_smooth.json); a rerun over a finished grid only rescores it",
+    )
     k.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
     k.add_argument("--no-gif", action="store_true", help="skip the MPPI/SMPPI GIF")
     k.add_argument("--no-progress", action="store_true", help="no progress output")

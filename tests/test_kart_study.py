@@ -156,6 +156,53 @@ def test_tuning_score_orders_laps_then_resets_then_lap_time_then_progress():
         study.tuning_score([])
 
 
+def _lap(lap_time, steer=0.0, speed=0.0, resets=0):
+    return {
+        **_row(laps=1, resets=resets, lap_time=lap_time),
+        "da_steer_rad": steer,
+        "da_speed_mps": speed,
+    }
+
+
+def test_smoothness_is_the_mean_step_change_over_each_action_range():
+    assert study.smoothness([_lap(90.0)]) == 0.0
+    # steering bang-bang over its 16 rad, speed still: 1; halved by a still second seed
+    assert study.smoothness([_lap(90.0, steer=16.0)]) == pytest.approx(1.0)
+    assert study.smoothness([_lap(90.0, steer=16.0), _lap(90.0)]) == pytest.approx(0.5)
+    assert study.smoothness([_lap(90.0, steer=1.6, speed=3.0)]) == pytest.approx(0.2)
+
+
+def test_smooth_rule_takes_the_smoothest_point_within_two_percent_of_the_fastest():
+    fastest, near, far, rough = 100.0, 101.9, 102.1, 100.5
+    points = {
+        0: [_lap(fastest, steer=4.0)],
+        1: [_lap(near, steer=1.0)],  # within 2 %: smoother, so the smooth rule takes it
+        2: [_lap(far, steer=0.1)],  # smoother still, but 2.1 % slower
+        3: [_lap(rough, steer=8.0)],
+        4: [_lap(fastest - 5.0, steer=0.0, resets=1)],  # fastest and smoothest, with a reset
+    }
+    assert study.choose_point(points) == 0  # the lap-time rule
+    assert study.choose_point(points, "smooth") == 1
+    # a smoothness tie falls back to the lap-time score
+    tie = {0: [_lap(101.0, steer=1.0)], 1: [_lap(100.5, steer=1.0)]}
+    assert study.choose_point(tie, "smooth") == 1
+    # no point laps: nothing to compare lap times with, so the lap-time rule decides
+    stuck = {0: [_row(progress=500.0)], 1: [_row(progress=900.0)]}
+    assert study.choose_point(stuck, "smooth") == study.choose_point(stuck) == 1
+    with pytest.raises(ValueError, match="tuning rule must be one of"):
+        study.choose_point(points, "fastest")
+    with pytest.raises(ValueError, match="at least one grid point"):
+        study.choose_point({}, "smooth")
+
+
+def test_cli_tuning_rules_are_the_studys():
+    from smppi_gym import cli
+
+    assert tuple(study.TUNING_RULES) == cli.KART_TUNING_RULES
+    args = cli.build_parser().parse_args(["kart-study", "--tune", "--tuning-rule", "smooth"])
+    assert args.tuning_rule == "smooth"
+
+
 def test_table_has_our_rows_and_the_papers():
     base = {
         "method": "smppi",
@@ -293,6 +340,19 @@ def test_quick_tuning_writes_grid_and_chosen_points(tmp_path):
     assert json.loads((tmp_path / "validation" / "tuning.json").read_text())["seeds"] == [100]
     with pytest.raises(ValueError, match=r"not a kart-study tuning\.json"):
         study.load_tuned(Path(tmp_path / "missing.json"))
+    # the smooth rule rescores the same grid (no episode reruns) into its own file
+    episodes = sorted((tmp_path / "validation" / "tuning_episodes").glob("*.npz"))
+    stamps = [f.stat().st_mtime_ns for f in episodes]
+    smooth = study.tune(
+        tmp_path, methods=["mppi"], size=size, seeds=[100], workers=1, progress=False, rule="smooth"
+    )
+    written = json.loads((tmp_path / "validation" / "tuning_smooth.json").read_text())
+    assert written["rule"] == "smooth" and written["chosen"] == smooth["chosen"]
+    assert set(smooth["chosen"]["learned/mppi"]["smoothness"]) == set(chosen["scores"])
+    assert json.loads((tmp_path / "validation" / "tuning.json").read_text())["rule"] == "lap-time"
+    assert [f.stat().st_mtime_ns for f in episodes] == stamps
+    with pytest.raises(ValueError, match="tuning rule must be one of"):
+        study.tune(tmp_path, methods=["mppi"], size=size, seeds=[100], workers=1, rule="x")
 
 
 def test_eval_env_kwargs_may_not_change_the_policy_spaces(tmp_path):

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from smppi_gym.envs.kart.vehicle import VehicleParams
 from smppi_gym.presets import EnvPreset, agent_kind, load_agent_preset, load_env_preset
 from smppi_gym.runner.backends import run_episodes
 from smppi_gym.runner.episodes import EpisodeResult
@@ -65,6 +66,21 @@ TUNING_SCORE = (
     "summed over the tuning seeds: most laps, then fewest resets, then the shortest mean lap "
     "time, then the longest progress along the centre line (declared before the run)"
 )
+LAP_TIME_TOLERANCE = 0.02
+"""The ``smooth`` rule's band: lap times within 2 % of the best clean point's count as equal."""
+TUNING_RULES: dict[str, str] = {
+    "lap-time": TUNING_SCORE,
+    "smooth": (
+        "the lap-time rule's laps and resets first; among the points that tie on both, every "
+        f"one whose mean lap time is within {LAP_TIME_TOLERANCE:.0%} of the fastest's counts as "
+        "equally fast, and the smoothest of them wins (sum over the action dimensions of mean "
+        "|delta a| per step over the dimension's range), then the lap-time rule (declared in "
+        "session 6, after the lap-time rule's study and before this rule's)"
+    ),
+}
+"""The ways :func:`tune` may pick a point from the same grid episodes (``--tuning-rule``):
+``lap-time`` (:func:`tuning_score`, the protocol as first declared) or ``smooth``
+(:func:`smoothness` breaks near-ties in lap time)."""
 
 
 @dataclass(frozen=True)
@@ -281,6 +297,31 @@ def tuning_score(rows: Sequence[Mapping[str, Any]]) -> tuple[float, float, float
     )
 
 
+def smoothness(rows: Sequence[Mapping[str, Any]]) -> float:
+    """Mean over ``rows`` of the sum over the action dimensions of mean |delta a| per step
+    divided by the dimension's range (16 rad of steering-wheel angle, 30 m/s of desired speed):
+    0 for constant commands; a dimension that switches between its bounds on every step adds 1."""
+    params = VehicleParams()
+    span = np.asarray(params.action_high) - np.asarray(params.action_low)
+    return float(np.mean([r["da_steer_rad"] / span[0] + r["da_speed_mps"] / span[1] for r in rows]))
+
+
+def choose_point(points: Mapping[int, Sequence[Mapping[str, Any]]], rule: str = "lap-time") -> int:
+    """The grid index that ``rule`` (a key of :data:`TUNING_RULES`) picks from each point's
+    tuning rows (``{grid index: rows over the tuning seeds}``)."""
+    if rule not in TUNING_RULES:
+        raise ValueError(f"tuning rule must be one of {list(TUNING_RULES)}, got {rule!r}")
+    if not points:
+        raise ValueError("choose_point needs at least one grid point")
+    scores = {k: tuning_score(rows) for k, rows in points.items()}
+    best = min(scores, key=lambda k: scores[k])
+    if rule == "lap-time" or not math.isfinite(scores[best][2]):
+        return best
+    limit = scores[best][2] * (1.0 + LAP_TIME_TOLERANCE)
+    band = [k for k, v in scores.items() if v[:2] == scores[best][:2] and v[2] <= limit]
+    return min(band, key=lambda k: (smoothness(points[k]), scores[k]))
+
+
 def _run(
     specs: Sequence[EpisodeSpec], folder: Path, workers: int, backend: str, progress: bool
 ) -> tuple[list[EpisodeResult], list[dict[str, str]]]:
@@ -316,11 +357,16 @@ def tune(
     workers: int = 2,
     backend: str = "local",
     progress: bool = True,
+    rule: str = "lap-time",
 ) -> dict[str, Any]:
     """Run :data:`TUNING_GRID` for every MPC method and model on the tuning preset and pick each
-    one's best point by :func:`tuning_score`. Writes ``OUT/<scenario>/tuning.csv`` (one row per
-    episode, with its grid point) and ``tuning.json`` (grid, score order, chosen points, the
-    values ``--tuned`` applies); returns the JSON's content."""
+    one's best point by ``rule`` (:func:`choose_point`). Writes ``OUT/<scenario>/tuning.csv``
+    (one row per episode, with its grid point) and ``tuning.json`` (grid, rule, chosen points,
+    every point's score and smoothness, the values ``--tuned`` applies; ``tuning_smooth.json``
+    for the ``smooth`` rule, so both can stand side by side over the same resumed grid);
+    returns the JSON's content."""
+    if rule not in TUNING_RULES:
+        raise ValueError(f"tuning rule must be one of {list(TUNING_RULES)}, got {rule!r}")
     preset = study_preset(scenario, size, seeds, tuning=True)
     mpc = [m for m in methods if is_mpc(m)]
     point_of: dict[str, int] = {}
@@ -341,13 +387,11 @@ def tune(
     chosen: dict[str, Any] = {}
     for model, m in itertools.product(models, mpc):
         mine = [r for r in rows if r["model"] == model and r["method"] == m]
-        scores = {
-            k: tuning_score([r for r in mine if r["grid"] == k])
-            for k in sorted({r["grid"] for r in mine})
-        }
-        if not scores:
+        points = {k: [r for r in mine if r["grid"] == k] for k in sorted({r["grid"] for r in mine})}
+        if not points:
             continue
-        best = min(scores, key=lambda k: scores[k])
+        scores = {k: tuning_score(v) for k, v in points.items()}
+        best = choose_point(points, rule)
         config = load_agent_preset(m, STUDY_ENV_ID)[1]["config"]
         chosen[f"{model}/{m}"] = {
             "grid_index": best,
@@ -355,6 +399,7 @@ def tune(
             "overrides": grid_overrides(config, TUNING_GRID[best]),
             "score": list(scores[best]),
             "scores": {str(k): list(v) for k, v in scores.items()},
+            "smoothness": {str(k): smoothness(v) for k, v in points.items()},
         }
     result = {
         "scenario": scenario,
@@ -363,11 +408,18 @@ def tune(
         "grid": list(TUNING_GRID),
         "score": "tuple (-laps, resets, mean lap time s, -progress m), smaller is better: "
         + TUNING_SCORE,
+        "rule": rule,
+        "rule_text": TUNING_RULES[rule],
         "chosen": chosen,
         "failures": failures,
     }
-    (folder / "tuning.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    (folder / tuning_file(rule)).write_text(json.dumps(result, indent=2, default=float) + "\n")
     return result
+
+
+def tuning_file(rule: str) -> str:
+    """The name of the file :func:`tune` writes for ``rule``."""
+    return "tuning.json" if rule == "lap-time" else f"tuning_{rule}.json"
 
 
 def load_tuned(path: Path) -> dict[str, dict[str, Any]]:
