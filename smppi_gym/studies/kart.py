@@ -7,7 +7,8 @@ episodes are kept in ``OUT/<scenario>/episodes/`` (``OUT/<scenario>/tuning_episo
 grid) and skipped on a rerun, a failing one is reported by id and left out of the table, and the
 runner's backends (local processes or Ray) run them. Tuning is fair: every MPC method gets the
 same grid (:data:`TUNING_GRID`) on ``envs/kart_tuning.toml`` (another friction, seeds disjoint
-from the reported ones), ranked by the score declared in :func:`tuning_score`.
+from the reported ones), ranked by the score declared in :func:`tuning_score` or, with the
+``smooth`` rule of :data:`TUNING_RULES`, by smoothness among the near-fastest points.
 """
 
 from __future__ import annotations
