@@ -307,11 +307,16 @@ def smoothness(rows: Sequence[Mapping[str, Any]]) -> float:
     return float(np.mean([r["da_steer_rad"] / span[0] + r["da_speed_mps"] / span[1] for r in rows]))
 
 
+def check_rule(rule: str) -> None:
+    """``ValueError`` naming the rules unless ``rule`` is one of :data:`TUNING_RULES`."""
+    if rule not in TUNING_RULES:
+        raise ValueError(f"tuning rule must be one of {list(TUNING_RULES)}, got {rule!r}")
+
+
 def choose_point(points: Mapping[int, Sequence[Mapping[str, Any]]], rule: str = "lap-time") -> int:
     """The grid index that ``rule`` (a key of :data:`TUNING_RULES`) picks from each point's
     tuning rows (``{grid index: rows over the tuning seeds}``)."""
-    if rule not in TUNING_RULES:
-        raise ValueError(f"tuning rule must be one of {list(TUNING_RULES)}, got {rule!r}")
+    check_rule(rule)
     if not points:
         raise ValueError("choose_point needs at least one grid point")
     scores = {k: tuning_score(rows) for k, rows in points.items()}
@@ -366,8 +371,7 @@ def tune(
     every point's score and smoothness, the values ``--tuned`` applies; ``tuning_smooth.json``
     for the ``smooth`` rule, so both can stand side by side over the same resumed grid);
     returns the JSON's content."""
-    if rule not in TUNING_RULES:
-        raise ValueError(f"tuning rule must be one of {list(TUNING_RULES)}, got {rule!r}")
+    check_rule(rule)
     preset = study_preset(scenario, size, seeds, tuning=True)
     mpc = [m for m in methods if is_mpc(m)]
     point_of: dict[str, int] = {}
