@@ -85,6 +85,9 @@ def _pendulum_study(args: argparse.Namespace) -> int:
 def _kart_study(args: argparse.Namespace) -> int:
     from smppi_gym.studies import kart as study
 
+    if args.tuning_rule is not None and not args.tune:
+        raise ValueError(f"--tuning-rule {args.tuning_rule} needs --tune (it picks the grid point)")
+    rule = args.tuning_rule or "lap-time"
     size = study.QUICK if args.quick else study.StudySize()
     if args.laps is not None:
         size = dataclasses.replace(size, laps=args.laps)
@@ -110,12 +113,10 @@ def _kart_study(args: argparse.Namespace) -> int:
     }
     if args.tune:
         methods = [m for m in (args.methods or study.MPC_METHODS) if study.is_mpc(m)]
-        tuned = study.tune(
-            out, methods=methods, seeds=args.tuning_seeds, rule=args.tuning_rule, **common
-        )
+        tuned = study.tune(out, methods=methods, seeds=args.tuning_seeds, rule=rule, **common)
         print(json.dumps(tuned["chosen"], indent=2))
         print(
-            f"wrote {out / args.scenario}/tuning.csv and {study.tuning_file(args.tuning_rule)} in "
+            f"wrote {out / args.scenario}/tuning.csv and {study.tuning_file(rule)} in "
             f"{time.perf_counter() - start:.0f} s"
         )
         return 0
@@ -416,8 +417,8 @@ def _add_kart_study(sub: Any) -> None:
     k.add_argument(
         "--tuning-rule",
         choices=KART_TUNING_RULES,
-        default="lap-time",
-        help="how --tune picks each method's point: lap-time (the declared protocol, "
+        help="with --tune, how it picks each method's point: lap-time (the default, the declared "
+        "protocol, "
         "tuning.json) or smooth (lap times within 2%% of the best tie, the smoothest wins; "
         "tuning_smooth.json); a rerun over a finished grid only rescores it",
     )

@@ -170,6 +170,8 @@ def test_smoothness_is_the_mean_step_change_over_each_action_range():
     assert study.smoothness([_lap(90.0, steer=16.0)]) == pytest.approx(1.0)
     assert study.smoothness([_lap(90.0, steer=16.0), _lap(90.0)]) == pytest.approx(0.5)
     assert study.smoothness([_lap(90.0, steer=1.6, speed=3.0)]) == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="at least one row"):
+        study.smoothness([])
 
 
 def test_smooth_rule_takes_the_smoothest_point_within_two_percent_of_the_fastest():
@@ -201,6 +203,8 @@ def test_cli_tuning_rules_are_the_studys():
     assert tuple(study.TUNING_RULES) == cli.KART_TUNING_RULES
     args = cli.build_parser().parse_args(["kart-study", "--tune", "--tuning-rule", "smooth"])
     assert args.tuning_rule == "smooth"
+    # without --tune it would pick nothing: refused, not silently ignored
+    assert cli.main(["kart-study", "--tuning-rule", "smooth", "--out", "unused"]) == 2
 
 
 def test_table_has_our_rows_and_the_papers():

@@ -67,6 +67,8 @@ TUNING_SCORE = (
     "summed over the tuning seeds: most laps, then fewest resets, then the shortest mean lap "
     "time, then the longest progress along the centre line (declared before the run)"
 )
+ACTION_SPAN = np.asarray(VehicleParams().action_high) - np.asarray(VehicleParams().action_low)
+"""The range of each action dimension, (steering-wheel rad, desired speed m/s): 16, 30."""
 LAP_TIME_TOLERANCE = 0.02
 """The ``smooth`` rule's band: lap times within 2 % of the best clean point's count as equal."""
 TUNING_RULES: dict[str, str] = {
@@ -302,8 +304,9 @@ def smoothness(rows: Sequence[Mapping[str, Any]]) -> float:
     """Mean over ``rows`` of the sum over the action dimensions of mean |delta a| per step
     divided by the dimension's range (16 rad of steering-wheel angle, 30 m/s of desired speed):
     0 for constant commands; a dimension that switches between its bounds on every step adds 1."""
-    params = VehicleParams()
-    span = np.asarray(params.action_high) - np.asarray(params.action_low)
+    if not rows:
+        raise ValueError("smoothness needs at least one row")
+    span = ACTION_SPAN
     return float(np.mean([r["da_steer_rad"] / span[0] + r["da_speed_mps"] / span[1] for r in rows]))
 
 
