@@ -679,7 +679,7 @@ class Track:
         return CostMap(sdf, (x_lo, y_lo), resolution)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def signed_distance_at(
     x: float, y: float, sdf: FloatArray, x0: float, y0: float, resolution: float
 ) -> float:
@@ -698,6 +698,8 @@ def signed_distance_at(
     value = (1.0 - fy) * ((1.0 - fx) * sdf[jj, ii] + fx * sdf[jj, ii + 1]) + fy * (
         (1.0 - fx) * sdf[jj + 1, ii] + fx * sdf[jj + 1, ii + 1]
     )
+    if gx == cx and gy == cy:  # inside the grid: hypot(0, 0) = 0, a libm call saved
+        return value
     return value + resolution * math.hypot(gx - cx, gy - cy)
 
 
