@@ -13,8 +13,9 @@ Python threads at once, which nothing in this package does: the runner uses proc
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor, wait
+from contextlib import contextmanager
 from typing import TypeVar
 
 import numba
@@ -63,13 +64,43 @@ def _executor(workers: int) -> ThreadPoolExecutor:
     return _pool[2]
 
 
+_held_threads: int | None = None  # torch's thread count while one_torch_thread() holds it
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Torch on one thread for the ``with`` body, while the fused rollouts in it still split
+    into as many sample blocks as torch had threads (:func:`blocks_for`); nested, a no-op.
+
+    Why: an MPC act runs torch ops (noise, clamps, SMPPI's integration, the update) around its
+    blocked rollout. On several threads those ops leave torch's OpenMP threads spinning on the
+    cores the block threads then need: on the 2-core machine a K = 10000 kart act took 48 ms
+    (MPPI) and 53 ms (SMPPI) so, against 41 and 45.5 ms with those ops on one thread, which
+    costs them under 1 ms. The agent of a blocked rollout wraps each act in this. The count is
+    process-wide, as torch's is: not for use from several Python threads at once.
+    """
+    global _held_threads
+    if _held_threads is not None:
+        yield
+        return
+    threads = torch.get_num_threads()
+    _held_threads = threads
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        _held_threads = None
+
+
 def blocks_for(samples: int, device: torch.device) -> int:
     """How many sample blocks a fused rollout over ``samples`` samples runs on ``device``: on
-    the CPU, as many as torch's threads but no block under :data:`MIN_BLOCK_SAMPLES`; 1
-    elsewhere (a GPU parallelises each op itself)."""
+    the CPU, as many as torch's threads (those it had outside :func:`one_torch_thread`) but no
+    block under :data:`MIN_BLOCK_SAMPLES`; 1 elsewhere (a GPU parallelises each op itself)."""
     if device.type != "cpu":
         return 1
-    return max(1, min(torch.get_num_threads(), samples // MIN_BLOCK_SAMPLES))
+    threads = torch.get_num_threads() if _held_threads is None else _held_threads
+    return max(1, min(threads, samples // MIN_BLOCK_SAMPLES))
 
 
 def map_blocks(fn: Callable[[int, int, int], _T], samples: int, blocks: int) -> list[_T]:

@@ -231,3 +231,41 @@ def test_friction_aware_presets_plan_from_the_friction_ahead(name):
         kart_agent(name, env_kwargs=ENV_KWARGS)
     with pytest.raises(ValueError, match=r"plans from the 'paper' observation"):
         kart_agent("smppi", env_kwargs=dict(ENV_KWARGS, observation="paper_mu"))
+
+
+def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(monkeypatch):
+    """The learned kart agent (a blocked fused rollout) runs each command with torch on one
+    thread and its rollout in as many blocks as torch's threads: the same actions as without,
+    torch's count restored after every act; the oracle twin's agent keeps torch's threads."""
+    import smppi_gym.parallel as parallel
+
+    monkeypatch.setattr(parallel, "MIN_BLOCK_SAMPLES", 8)
+    held, _ = kart_agent("smppi")
+    plain, _ = kart_agent("smppi")
+    oracle, _ = kart_agent("smppi", "oracle")
+    assert held.one_torch_thread and not oracle.one_torch_thread
+    plain.one_torch_thread = False
+    seen: list[tuple[int, int]] = []
+    rollout = held.controller._rollout
+
+    def spy(state, actions):
+        seen.append((torch.get_num_threads(), parallel.blocks_for(actions.shape[0], state.device)))
+        return rollout(state, actions)
+
+    held.controller._rollout = spy
+    env = gym.make(KART_ID, **ENV_KWARGS)
+    obs, info = env.reset(seed=0)
+    held.reset(seed=3)
+    plain.reset(seed=3)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        for _ in range(3):
+            a = held.act(obs, info)
+            assert torch.get_num_threads() == 2
+            np.testing.assert_array_equal(a, plain.act(obs, info))
+            obs, _, _, _, info = env.step(a)
+    finally:
+        torch.set_num_threads(threads)
+    env.close()
+    assert set(seen) == {(1, 2)} and len(seen) >= 3  # the first command checks shapes too

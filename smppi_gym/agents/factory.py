@@ -54,7 +54,13 @@ def make_mpc_agent(
     )
     if action_space is not None:
         check_bounds_in_space(controller.config, action_space, f"{name}.config")
-    return MPCAgent(controller, parts.task, learner=parts.learner, name=name)
+    return MPCAgent(
+        controller,
+        parts.task,
+        learner=parts.learner,
+        name=name,
+        one_torch_thread=parts.blocked_rollout,
+    )
 
 
 def _controller_kind(table: dict[str, Any], name: str) -> str:

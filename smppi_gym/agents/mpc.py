@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from typing import Any, Protocol
 
 import numpy as np
@@ -9,6 +10,7 @@ import torch
 
 from smppi_gym.agents.base import check_observation
 from smppi_gym.control.controllers import MPPI, SMPPI, Diagnostics
+from smppi_gym.parallel import one_torch_thread
 
 
 class MPCTask(Protocol):
@@ -44,7 +46,9 @@ class MPCAgent:
     ``learner`` is given, each ``act`` first records the transition from the previous state and
     action to the current state, so the model learns from the first step on. An env reset
     within the episode (``info["off_track"]``, the kart put back at the start) resets the plan
-    and the task's history.
+    and the task's history. ``one_torch_thread``: the controller's rollout splits its samples
+    over torch's threads itself, so each command runs under
+    :func:`~smppi_gym.parallel.one_torch_thread`.
     """
 
     def __init__(
@@ -54,11 +58,13 @@ class MPCAgent:
         *,
         learner: OnlineLearner | None = None,
         name: str = "mpc",
+        one_torch_thread: bool = False,
     ) -> None:
         self.controller = controller
         self.task = task
         self.learner = learner
         self.name = name
+        self.one_torch_thread = one_torch_thread
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
@@ -86,8 +92,9 @@ class MPCAgent:
         if self.learner is not None and self._prev is not None:
             self.learner.add(self._prev[0], self._prev[1], state)
         dtype = self.controller.dtype
-        action = self.controller.command(torch.as_tensor(state, dtype=dtype)).cpu().numpy()
-        action = action.astype(np.float64)
+        with one_torch_thread() if self.one_torch_thread else nullcontext():
+            command = self.controller.command(torch.as_tensor(state, dtype=dtype))
+        action = command.cpu().numpy().astype(np.float64)
         self.task.record(action)
         self._prev = (state, action)
         return action

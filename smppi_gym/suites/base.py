@@ -58,13 +58,17 @@ class MPCParts:
     batched ``dynamics(states (K, n), actions (K, m)) -> (K, n)``, the controller's running cost
     an optional online learner that the agent feeds with transitions, and an optional fused
     ``rollout(state (n,), actions (K, T, m)) -> state cost (K,)`` that the controller runs
-    instead of stepping ``dynamics`` and ``cost`` (the same function, faster)."""
+    instead of stepping ``dynamics`` and ``cost`` (the same function, faster).
+    ``blocked_rollout``: that rollout splits its samples over torch's threads itself
+    (:func:`smppi_gym.parallel.map_blocks`), so the agent runs the rest of each act on one
+    (:func:`smppi_gym.parallel.one_torch_thread`)."""
 
     task: MPCTask
     dynamics: Callable[..., Any]
     cost: Callable[..., Any]
     learner: OnlineLearner | None = None
     rollout: Callable[..., Any] | None = None
+    blocked_rollout: bool = False
 
 
 EpisodeScorer = Callable[[Any], dict[str, float]]

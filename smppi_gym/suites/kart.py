@@ -170,7 +170,7 @@ def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPC
         return learned.rollout(state, actions, cost)
 
     task = KartHistoryTask(learned.history, dt=params.control_dt, friction=learned.friction)
-    return MPCParts(task, learned.step, cost, rollout=rollout)
+    return MPCParts(task, learned.step, cost, rollout=rollout, blocked_rollout=True)
 
 
 def build_reference_driver(request: AgentRequest) -> Any:
