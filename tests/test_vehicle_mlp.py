@@ -1,3 +1,4 @@
+import copy
 import json
 import warnings
 
@@ -8,6 +9,7 @@ import torch
 from smppi_gym.envs.kart.spaces import LOOKAHEAD
 from smppi_gym.models.vehicle_mlp import (
     FRICTION_LOOKAHEAD,
+    FRICTION_STATE,
     LearnedVehicleModel,
     ModelMetadata,
     TrainingConfig,
@@ -145,23 +147,45 @@ def test_fused_rollout_scores_what_stepping_scores(history):
     torch.testing.assert_close(again, direct, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("friction", [False, True])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_compiled_pose_update_equals_the_tensor_ops(dtype):
-    """The CPU's numba pass and the tensor ops other devices run update the frame alike: to the
-    last bits in float64, to float32 rounding in float32."""
-    model = LearnedVehicleModel(VehicleMLP(history=2), dtype=dtype)
+def test_compiled_advance_equals_the_tensor_ops(dtype, friction):
+    """The CPU's numba pass and the tensor ops other devices run advance a rollout step alike
+    (frame, next history row, distance and friction there): to the last bits in float64, to
+    float32 rounding in float32; the last step (no row) writes no row."""
+    model = LearnedVehicleModel(VehicleMLP(history=2, friction=friction), dtype=dtype)
     gen = torch.Generator().manual_seed(0)
-    frame = torch.randn(6, 5000, generator=gen, dtype=dtype) * 5.0
-    delta = torch.randn(3, 5000, generator=gen, dtype=dtype)
-    frames = {}
+    k, rows = 5000, model.pair + friction + 1
+    frame = torch.randn(6, k, generator=gen, dtype=dtype) * 5.0
+    delta = torch.randn(3, k, generator=gen, dtype=dtype)
+    pairs = torch.randn(4, rows, k, generator=gen, dtype=dtype)
+    distance = torch.rand(k * friction, generator=gen, dtype=dtype) * 50.0
+    state = torch.zeros(model.state_size, dtype=dtype)
+    if friction:
+        state[-FRICTION_STATE:-1] = torch.tensor([0.9, 0.5, 0.5, 0.7])
+    terms = model._friction_terms(state, frame) if friction else frame.new_empty(0)
+    expected_terms = [0.9, 0.0, 10.0, -0.04, 20.0, 20.0, 0.01] if friction else []  # 10-20 flat
+    assert terms.tolist() == pytest.approx(expected_terms)
+    after = {}
     for compiled in (True, False):
-        frames[compiled] = frame.clone()
-        step = model._pose_step(frames[compiled], delta, compiled=compiled)
-        for _ in range(3):
-            step()
+        state_of = [frame.clone(), pairs.clone(), distance.clone()]
+        advance = model._advance(state_of[0], delta, state_of[1], state_of[2], terms, compiled)
+        for row in (1, 2, None):
+            advance(row)
+        after[compiled] = state_of
     tol = 1e-12 if dtype == torch.float64 else 1e-5
-    torch.testing.assert_close(frames[True], frames[False], rtol=tol, atol=tol)
-    assert not torch.equal(frames[True], frame)
+    for a, b in zip(after[True], after[False], strict=True):
+        torch.testing.assert_close(a, b, rtol=tol, atol=tol)
+    new_frame, new_pairs, new_distance = after[True]
+    assert not torch.equal(new_frame, frame)
+    torch.testing.assert_close(new_pairs[[0, 3]], pairs[[0, 3]], rtol=0, atol=0)  # untouched
+    if friction:
+        # v_x dt, then (v_x + dv_x) dt to the row-2 friction, then (v_x + 2 dv_x) dt
+        travelled = distance + model.dt * (2 * frame[3] + delta[0])
+        mu = friction_along_path(state[-FRICTION_STATE:-1].expand(k, -1), travelled)
+        final = travelled + model.dt * (frame[3] + 2 * delta[0])
+        torch.testing.assert_close(new_distance, final, rtol=tol, atol=tol)
+        torch.testing.assert_close(new_pairs[2, model.pair], mu, rtol=tol, atol=tol)
 
 
 def test_history_shifts_and_pose_integrates_velocity():
@@ -288,6 +312,27 @@ def test_friction_fused_rollout_agrees_with_the_tensor_steps(history):
     assert not torch.allclose(flat_total, total)
 
 
+def test_friction_fused_rollout_in_float32_is_the_float64_one_rounded():
+    """The planning dtype (float32, as the agents run) takes the same path as float64: the
+    friction written into the buffer, the costs equal to float32 rounding."""
+    net = friction_net(2)
+    rng = np.random.default_rng(5)
+    state = torch.as_tensor(rng.normal(size=LearnedVehicleModel(net).state_size))
+    state[3] = 12.0
+    state[-5:] = torch.tensor([0.95, 0.45, 0.8, 0.6, 3.0], dtype=torch.float64)
+    actions = torch.as_tensor(rng.normal(size=(9, 6, 2)))
+    totals = {}
+    for dtype in (torch.float64, torch.float32):
+        model = LearnedVehicleModel(copy.deepcopy(net), dtype=dtype)
+        totals[dtype] = model.rollout(
+            state.to(dtype), actions.to(dtype), lambda s, a, t: s[:, 3] ** 2 + s[:, 4] + a[:, 0]
+        )
+    assert totals[torch.float32].dtype == torch.float32
+    torch.testing.assert_close(
+        totals[torch.float32].double(), totals[torch.float64], rtol=1e-4, atol=1e-4
+    )
+
+
 def test_friction_model_steps_the_distance_and_reads_the_interpolated_friction():
     net = friction_net(2)
     model = LearnedVehicleModel(net, dtype=torch.float64)
@@ -384,5 +429,34 @@ def test_map_blocks_restores_the_thread_count_when_a_block_raises():
             (1, 3, 6),
             (2, 6, 10),
         ]
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_one_torch_thread_holds_torch_at_one_and_keeps_the_block_count(monkeypatch):
+    """Inside, torch runs on one thread while fused rollouts still split into as many blocks as
+    torch had threads; nested it changes nothing; the count comes back, after an error too."""
+    import smppi_gym.parallel as parallel
+
+    monkeypatch.setattr(parallel, "MIN_BLOCK_SAMPLES", 8)
+    cpu = torch.device("cpu")
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert parallel.blocks_for(100, cpu) == 2
+        with parallel.one_torch_thread():
+            assert torch.get_num_threads() == 1
+            assert parallel.blocks_for(100, cpu) == 2
+            assert parallel.blocks_for(12, cpu) == 1  # no block under MIN_BLOCK_SAMPLES
+            with parallel.one_torch_thread():
+                assert torch.get_num_threads() == 1 and parallel.blocks_for(100, cpu) == 2
+            assert torch.get_num_threads() == 1  # the inner exit does not restore
+        assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError, match="inside"):
+            with parallel.one_torch_thread():
+                raise RuntimeError("inside")
+        assert torch.get_num_threads() == 2
+        torch.set_num_threads(1)
+        assert parallel.blocks_for(100, cpu) == 1
     finally:
         torch.set_num_threads(threads)

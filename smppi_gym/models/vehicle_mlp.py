@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from smppi_gym.parallel import blocks_for, map_blocks, threads_for
+from smppi_gym.parallel import blocks_for, map_blocks
 from smppi_gym.weight_files import (
     check_finite_tensors,
     file_sha256,
@@ -352,20 +352,18 @@ class LearnedVehicleModel:
                 buf[..., -1, :] = 1.0
         return buf
 
-    def _friction_terms(
-        self, state: torch.Tensor
-    ) -> tuple[float, list[tuple[float, float, float]]]:
-        """:func:`friction_along_path` of one planning state as Python numbers: ``ahead_0`` and
-        the ``(p_j, width_j, slope_j)`` of each non-flat piece (so a flat road costs one fill
-        per step)."""
+    def _friction_terms(self, state: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """:func:`friction_along_path` of one planning state as ``[ahead_0, p_j, width_j,
+        slope_j, ...]`` over the non-flat pieces only (a flat road costs nothing per step), in
+        ``like``'s dtype and on its device's host (``(1 + 3 n,)``)."""
         ahead: list[float] = state[-FRICTION_STATE:-1].tolist()
-        points, terms = FRICTION_LOOKAHEAD, []
+        points, terms = FRICTION_LOOKAHEAD, [ahead[0]]
         for j in range(len(points) - 1):
             width = points[j + 1] - points[j]
             slope = (ahead[j + 1] - ahead[j]) / width
             if slope != 0.0:
-                terms.append((points[j], width, slope))
-        return ahead[0], terms
+                terms += [points[j], width, slope]
+        return torch.tensor(terms, dtype=like.dtype)
 
     @torch.inference_mode()
     def rollout(
@@ -432,7 +430,7 @@ class LearnedVehicleModel:
     ) -> torch.Tensor:
         """:meth:`rollout` of one block of samples, with the scratch tensors of ``buffers``."""
         k, horizon = actions.shape[0], actions.shape[1]
-        h, nx, dt, like = self.history, self.net.state_dim, self.dt, actions
+        h, nx, like = self.history, self.net.state_dim, actions
         rows = self.pair + self.friction + 1
         pairs = self._buffer(buffers, "pairs", (horizon + h - 1, rows, k), like, ones_row=True)
         frame = self._buffer(buffers, "frame", (POSE_DIM + nx, k), like)
@@ -444,33 +442,30 @@ class LearnedVehicleModel:
         state = state.to(like.dtype)
         past = state[POSE_DIM + nx :][: self.history_size].view(h - 1, self.pair, 1)
         pairs[: h - 1, : self.pair] = past
+        distance = self._buffer(buffers, "distance", (k * self.friction,), like)
+        friction = like.new_empty(0)
         if self.friction:
             # The first layer weighs only the newest row's friction; zero, not unwritten memory
             # (0 * NaN is NaN), in the history rows.
             pairs[: h - 1, self.pair] = 0.0
-            distance = self._buffer(buffers, "distance", (k,), like).fill_(float(state[-1]))
-            tmp = self._buffer(buffers, "tmp", (k,), like)
-            mu_0, mu_terms = self._friction_terms(state)
+            distance.fill_(float(state[-1]))
+            friction = self._friction_terms(state, like)
+            terms = friction.numpy()
+            scalar = terms.dtype.type
+            pairs[h - 1, self.pair] = float(_friction_at(scalar(state[-1]), terms, scalar(0)))
         pairs[h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx, None]
         pairs[h - 1 :, nx : self.pair] = actions.permute(1, 2, 0)
         frame.copy_(state[: POSE_DIM + nx, None].expand(-1, k))
         outputs = [buf[:-1] for buf in hidden] + [delta]
-        step_pose = self._pose_step(frame, delta)
+        advance = self._advance(frame, delta, pairs, distance, friction)
         total: torch.Tensor | None = None
         for t in range(horizon):
-            if self.friction:  # mu_t at the distance travelled so far, into the newest row
-                mu = pairs[t + h - 1, self.pair].fill_(mu_0)
-                for point, width, slope in mu_terms:
-                    mu.add_(torch.sub(distance, point, out=tmp).clamp_(0.0, width), alpha=slope)
-                distance.add_(frame[POSE_DIM], alpha=dt)
             z = pairs[t : t + h].view(h * rows, k)
             for i, (weight, out) in enumerate(zip(self.augmented_layers_t, outputs, strict=True)):
                 torch.mm(weight, z, out=out)
                 if i < len(hidden):
                     z = hidden[i].clamp_min_(0.0)  # relu keeps the ones row
-            step_pose()
-            if t + 1 < horizon:
-                pairs[t + h, :nx] = frame[POSE_DIM:]
+            advance(t + h if t + 1 < horizon else None)
             cost = running_cost(frame.T, actions[:, t], t)
             total = cost.clone() if total is None else total.add_(cost)
         assert total is not None  # T >= 1
@@ -482,26 +477,45 @@ class LearnedVehicleModel:
             total.add_(terminal_cost(torch.cat(parts, dim=1)))
         return total
 
-    def _pose_step(
-        self, frame: torch.Tensor, delta: torch.Tensor, compiled: bool | None = None
-    ) -> Callable[[], None]:
-        """The midpoint rule of :meth:`step` on the ``(6, K)`` frame in place, given the
-        predicted change ``delta`` ``(3, K)``: one compiled pass over K
-        (:func:`_pose_step_into`; ``compiled=None``: on the CPU), else term by term in tensor
-        ops into reused rows (some fifteen passes over K)."""
-        dt = self.dt
+    def _advance(
+        self,
+        frame: torch.Tensor,
+        delta: torch.Tensor,
+        pairs: torch.Tensor,
+        distance: torch.Tensor,
+        friction: torch.Tensor,
+        compiled: bool | None = None,
+    ) -> Callable[[int | None], None]:
+        """One rollout step after the network, as ``advance(row)``: the midpoint rule of
+        :meth:`step` on the ``(6, K)`` frame in place, given the predicted change ``delta``
+        ``(3, K)``; then, unless ``row`` is None (the last step), the new velocities into
+        ``pairs[row]``. Friction-aware (``friction``: :meth:`_friction_terms`, else empty):
+        ``distance`` ``(K,)`` advances by the step's v_x dt and the friction there goes into
+        ``pairs[row]`` too.
+
+        On the CPU (``compiled=None``) one compiled pass over K (:func:`_advance_into`);
+        else term by term in tensor ops into reused rows (some twenty-five passes over K)."""
+        dt, nx, pair = self.dt, self.net.state_dim, self.pair
         if frame.device.type == "cpu" if compiled is None else compiled:
-            frame_np, delta_np = frame.numpy(), delta.numpy()
+            frame_np, delta_np, pairs_np = frame.numpy(), delta.numpy(), pairs.numpy()
+            distance_np, friction_np = distance.numpy(), friction.numpy()
             # In the frame's dtype, as the tensor ops take their scalars.
-            factors = np.array([0.5, dt, 0.5 * dt], dtype=frame_np.dtype)
-            parallel = threads_for(frame.shape[1]) > 1
-            kernel = _pose_step_into_parallel if parallel else _pose_step_into
-            return lambda: kernel(frame_np, delta_np, factors)
+            factors = np.array([0.5, dt, 0.5 * dt, 0.0], dtype=frame_np.dtype)
+            no_row = pairs_np[0, :0]
+
+            def advance_compiled(row: int | None) -> None:
+                next_row = no_row if row is None else pairs_np[row]
+                _advance_into(frame_np, delta_np, factors, next_row, distance_np, friction_np)
+
+            return advance_compiled
         pose, vel = frame[:POSE_DIM], frame[POSE_DIM:]
         mid = torch.empty_like(delta)
         psi_mid, cos, sin, tmp = delta.new_empty((4, delta.shape[1])).unbind(0)
+        terms = friction[1:].view(-1, 3).tolist()
 
-        def step_pose() -> None:
+        def advance(row: int | None) -> None:
+            if self.friction:
+                distance.add_(vel[0], alpha=dt)
             torch.add(vel, delta, alpha=0.5, out=mid)
             torch.add(pose[2], mid[2], alpha=0.5 * dt, out=psi_mid)
             torch.cos(psi_mid, out=cos)
@@ -513,15 +527,42 @@ class LearnedVehicleModel:
             pose[1].add_(tmp.mul_(dt))
             pose[2].add_(mid[2] * dt)
             vel.add_(delta)
+            if row is None:
+                return
+            pairs[row, :nx] = vel
+            if self.friction:  # the friction at the distance travelled, for the next step
+                mu = pairs[row, pair].fill_(float(friction[0]))
+                for point, width, slope in terms:
+                    mu.add_(torch.sub(distance, point, out=tmp).clamp_(0.0, width), alpha=slope)
 
-        return step_pose
+        return advance
+
+
+@numba.njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def _friction_at(distance: float, friction: np.ndarray, zero: float) -> float:
+    """:func:`friction_along_path` at ``distance`` from :meth:`LearnedVehicleModel._friction_terms`
+    ``friction`` ``[ahead_0, p_j, width_j, slope_j, ...]``, in its dtype (``zero`` is 0 in it).
+
+    In the tensor ops' arithmetic, so a float32 rollout's friction is theirs bit for bit: the
+    sum runs in the array's dtype, each piece added as one fused multiply-add (``contract``), as
+    torch's vectorised ``add_(x, alpha=slope)`` does."""
+    mu = friction[0]
+    for j in range(1, len(friction), 3):
+        mu += friction[j + 2] * min(max(distance - friction[j], zero), friction[j + 1])
+    return mu
+
+
+@numba.njit(cache=True, fastmath={"contract"})
+def _travel(distance: float, v_x: float, dt: float) -> float:
+    """``distance + v_x dt`` as one fused multiply-add, as torch's ``add_(v_x, alpha=dt)``."""
+    return distance + v_x * dt
 
 
 @numba.njit(cache=True, inline="always")
 def _pose_step_at(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray, k: int) -> None:
     """:meth:`LearnedVehicleModel.step`'s pose and velocity update of sample ``k`` of ``frame``
-    ``(6, K)`` in place, from ``delta`` ``(3, K)``, with ``factors`` = ``[0.5, dt, dt / 2]`` in
-    the frame's dtype, in the order of the tensor ops (float64 agrees with them to the last
+    ``(6, K)`` in place, from ``delta`` ``(3, K)``, with ``factors`` = ``[0.5, dt, dt / 2, ...]``
+    in the frame's dtype, in the order of the tensor ops (float64 agrees with them to the last
     bits, float32 to its rounding: the sine and cosine are libm's, not torch's)."""
     half, step, half_step = factors[0], factors[1], factors[2]
     v_x = frame[3, k] + half * delta[0, k]
@@ -537,18 +578,31 @@ def _pose_step_at(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray, k: 
     frame[5, k] += delta[2, k]
 
 
-@numba.njit(cache=True, nogil=True)
-def _pose_step_into(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
-    """:func:`_pose_step_at` for every sample."""
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _advance_into(
+    frame: np.ndarray,
+    delta: np.ndarray,
+    factors: np.ndarray,
+    next_row: np.ndarray,
+    distance: np.ndarray,
+    friction: np.ndarray,
+) -> None:
+    """:meth:`LearnedVehicleModel._advance` for every sample: ``next_row`` is ``pairs[row]``
+    ``(rows, K)``, or has no rows at the last step; ``distance`` and ``friction`` are empty for
+    a friction-blind model."""
+    write, aware = next_row.shape[0] > 0, friction.shape[0] > 0
+    pair = next_row.shape[0] - 2  # the friction row, before the ones (friction-aware only)
     for k in range(frame.shape[1]):
+        v_x = frame[3, k]
         _pose_step_at(frame, delta, factors, k)
-
-
-@numba.njit(cache=True, parallel=True)
-def _pose_step_into_parallel(frame: np.ndarray, delta: np.ndarray, factors: np.ndarray) -> None:
-    """:func:`_pose_step_into` with the samples split over numba's threads."""
-    for k in numba.prange(frame.shape[1]):
-        _pose_step_at(frame, delta, factors, k)
+        if aware:
+            distance[k] = _travel(distance[k], v_x, factors[1])
+        if write:
+            next_row[0, k] = frame[3, k]
+            next_row[1, k] = frame[4, k]
+            next_row[2, k] = frame[5, k]
+            if aware:
+                next_row[pair, k] = _friction_at(distance[k], friction, factors[3])
 
 
 def augment_layers(
