@@ -15,11 +15,16 @@ in the same process (a 2048^3 float32 matmul). Reported: median act ms, its samp
 clamp, SMPPI's integration) and rollout (model and cost) parts, the floor ms, the ratio (the
 oracle has no floor: it is no network).
 
+``--with-torch-threads`` adds, for each learned agent, a twin whose act keeps torch's threads
+(``one_torch_thread=False``; the row's method ends in ``/torch-threads``) to show what
+:func:`smppi_gym.parallel.one_torch_thread` buys, side by side in the same rounds.
+
 Usage::
 
     python benchmarks/bench_kart_mpc.py          # K in {1000, 10000}, both learned models
     python benchmarks/bench_kart_mpc.py --models oracle oracle-compiled --samples 2000 10000
     python benchmarks/bench_kart_mpc.py --threads 1 --rounds 5 --out runs/bench/kart_mpc.json
+    python benchmarks/bench_kart_mpc.py --models paper --samples 10000 --with-torch-threads
 """
 
 from __future__ import annotations
@@ -184,6 +189,7 @@ def main() -> None:
     parser.add_argument("--models", nargs="+", choices=MODELS, default=["default", "paper"])
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--with-torch-threads", action="store_true")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -195,6 +201,12 @@ def main() -> None:
         for model in args.models
         for k in args.samples
     }
+    if args.with_torch_threads:
+        for (method, model, k), agent in list(agents.items()):
+            if agent.one_torch_thread:
+                twin = build(method, k, model)
+                twin.one_torch_thread = False
+                agents[(f"{method}/torch-threads", model, k)] = twin
     times = time_acts(agents, obs, args.rounds)
     rate = sgemm_rate()
     rows = []
