@@ -11,9 +11,11 @@ hits them alike; each cell is the median over the rounds.
 
 The floor is the learned network's arithmetic over K x T (the folded network the rollout runs,
 and the paper's network as written: the issue's 3.73 GFLOP at h = 2) at the sgemm rate measured
-in the same process (a 2048^3 float32 matmul). Reported: median act ms, its sampling (noise,
-clamp, SMPPI's integration) and rollout (model and cost) parts, the floor ms, the ratio (the
-oracle has no floor: it is no network).
+in the same process (a 2048^3 float32 matmul), once per round: on a shared machine whose speed
+drifts by up to 1.6x between minutes, each act is set against the rate of its own round.
+Reported: median act ms, its sampling (noise, clamp, SMPPI's integration) and rollout (model and
+cost) parts, the floor ms at the median rate, the median over rounds of act / floor (the oracle
+has no floor: it is no network).
 
 ``--with-torch-threads`` adds, for each learned agent, a twin whose act keeps torch's threads
 (``one_torch_thread=False``; the row's method ends in ``/torch-threads``) to show what
@@ -159,9 +161,9 @@ class PartTimer:
 
 def time_acts(
     agents: dict[tuple[str, str, int], Any], obs: dict[str, list], rounds: int
-) -> dict[tuple[str, str, int], dict[str, list[float]]]:
+) -> tuple[dict[tuple[str, str, int], dict[str, list[float]]], list[float]]:
     """Per agent, the wall time of each act and of its parts (s), over ``rounds`` interleaved
-    rounds after one warm-up act each."""
+    rounds after one warm-up act each; and the sgemm rate (FLOP/s) of each round."""
     timers = {key: PartTimer(agent.controller) for key, agent in agents.items()}
     times: dict[tuple[str, str, int], dict[str, list[float]]] = {
         key: {"act": [], "sample": [], "rollout": []} for key in agents
@@ -171,7 +173,10 @@ def time_acts(
         agent.act(*obs[observation_of(key[1])][0])
         timers[key].take()
     keys = list(agents)
+    rates = []
     for r in range(rounds):
+        rates.append(sgemm_rate(repeats=1))
+        time.sleep(0.05)  # the matmul's OpenMP threads spin on for a while; not into an act
         for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
             o, info = obs[observation_of(key[1])][r + 1]
             start = time.perf_counter()
@@ -179,7 +184,7 @@ def time_acts(
             times[key]["act"].append(time.perf_counter() - start)
             for part, seconds in timers[key].take().items():
                 times[key][part].append(seconds)
-    return times
+    return times, rates
 
 
 def main() -> None:
@@ -207,8 +212,8 @@ def main() -> None:
                 twin = build(method, k, model)
                 twin.one_torch_thread = False
                 agents[(f"{method}/torch-threads", model, k)] = twin
-    times = time_acts(agents, obs, args.rounds)
-    rate = sgemm_rate()
+    times, rates = time_acts(agents, obs, args.rounds)
+    rate = statistics.median(rates)
     rows = []
     for (method, model, k), parts in times.items():
         row: dict[str, Any] = {"method": method, "model": model, "num_samples": k}
@@ -217,10 +222,15 @@ def main() -> None:
             flops = network_flops(k, None if model == "default" else VARIANT.get(model, model))
             row["floor_ms"] = 1e3 * flops["folded"] / rate
             row["paper_net_floor_ms"] = 1e3 * flops["paper"] / rate
-            row["ratio"] = row["act_ms"] / row["floor_ms"]
-            row["ratio_paper_net"] = row["act_ms"] / row["paper_net_floor_ms"]
+            for name, net in (("ratio", "folded"), ("ratio_paper_net", "paper")):
+                per_round = [a * r / flops[net] for a, r in zip(parts["act"], rates, strict=True)]
+                row[name] = statistics.median(per_round)
         rows.append(row)
-    print(f"threads {args.threads}, sgemm {rate / 1e9:.0f} GFLOP/s, load {os.getloadavg()}")
+    spread = f"{min(rates) / 1e9:.0f}-{max(rates) / 1e9:.0f}"
+    print(
+        f"threads {args.threads}, sgemm median {rate / 1e9:.0f} GFLOP/s (rounds: {spread}), "
+        f"load {os.getloadavg()}"
+    )
     print(
         "| method | model | K | act ms | sample / rollout ms | floor ms (folded / paper net) "
         "| ratio |"
@@ -240,6 +250,7 @@ def main() -> None:
         meta = {
             "threads": args.threads,
             "sgemm_gflops": rate / 1e9,
+            "sgemm_gflops_per_round": [r / 1e9 for r in rates],
             "machine": platform.node(),
             "load": os.getloadavg(),
         }

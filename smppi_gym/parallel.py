@@ -1,8 +1,9 @@
 """The threads of a command: the compiled (numba) kernels' (as many as torch's, on numba's
-workqueue layer) and the sample blocks of a fused rollout (:func:`map_blocks`).
+workqueue layer), the sample blocks of a fused rollout (:func:`map_blocks`), and torch on one
+thread around them (:func:`one_torch_thread`).
 
-The kart cost and the learned model's pose update are numba ``prange`` loops over the K
-samples, run between torch ops in every horizon step. Numba's OpenMP layer is a second GNU
+The kart cost has a numba ``prange`` loop over the K samples for a rollout outside sample
+blocks (the oracle twin's, stepped by the controller). Numba's OpenMP layer is a second GNU
 OpenMP runtime beside the one torch ships, and the two pools' spinning threads fight over the
 cores: on the 2-core machine a K = 10000 kart act took 5-10x longer with it, against the same
 CPU time as the serial loops on the workqueue layer. So, unless ``NUMBA_THREADING_LAYER`` says

@@ -399,6 +399,9 @@ class LearnedVehicleModel:
           own buffers; ``running_cost`` and ``terminal_cost`` are then called from several
           threads at once on disjoint samples (:class:`~smppi_gym.envs.kart.task.KartCost` is
           safe so). The result does not depend on the blocking.
+        - After the network, one compiled pass per step (:meth:`_advance`) moves every
+          sample's pose and velocities and writes the next pair row (velocities and, friction-
+          aware, the friction at the distance travelled): some twenty-five tensor ops less.
         - The cost sees ``(K, 6)`` states ``[X, Y, psi, v_x, v_y, r]`` (a transposed view of the
           ``(6, K)`` frame: the planning state without its history, which no running cost
           reads) and ``(K, 2)`` actions (views); the terminal cost gets the full planning state.
