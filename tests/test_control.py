@@ -381,6 +381,8 @@ def test_some_nonfinite_costs_get_zero_weight():
         ({"action_low": 2.0, "action_high": -2.0}, "action_low"),
         ({"update_law": "median"}, "update_law"),
         ({"control_cost_weight": -0.1}, "control_cost_weight"),
+        ({"noise_sigma": [[], [0.0]]}, "noise_sigma must be a number or a list"),  # ragged
+        ({"action_high": [1.0, [2.0]]}, "action_high must be a number or a list"),
     ],
 )
 def test_constructor_rejects_bad_parameters_by_name(kwargs, field):
@@ -395,6 +397,8 @@ def test_smppi_rejects_bad_derivative_bounds_and_dt():
         SMPPIConfig(dt=0.0)
     with pytest.raises(ValueError, match="integration"):
         SMPPIConfig(integration="euler")
+    with pytest.raises(ValueError, match="derivative_high must be a number or a list"):
+        SMPPIConfig(derivative_high=[[1.0], []])
 
 
 @pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])

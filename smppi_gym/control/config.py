@@ -23,11 +23,22 @@ Integration = Literal["offset", "cumulative"]
 C = TypeVar("C")
 
 
+def _float_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array, or a ValueError naming ``name`` (numpy's own message for a
+    ragged list, ``[[], [0]]``, names no field)."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(
+            f"{name} must be a number or a list of numbers (nested to one shape), got {value!r}"
+        ) from err
+
+
 def _as_matrix(
     name: str, value: float | Sequence[float] | Sequence[Sequence[float]], m: int
 ) -> np.ndarray:
     """A scalar, a diagonal or a full ``(m, m)`` matrix, as an ``(m, m)`` array."""
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _float_array(name, value)
     if arr.size == 0 or m == 0:
         raise ValueError(f"{name} must be a scalar, a diagonal or a matrix, got {arr.tolist()}")
     if arr.ndim == 0:
@@ -48,7 +59,7 @@ def _as_matrix(
 
 
 def _as_vector(name: str, value: float | Sequence[float], m: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _float_array(name, value)
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape not in ((1,), (m,))):
         raise ValueError(
             f"{name} must be a scalar or have {m} entries (one per action), got shape {arr.shape}"
@@ -191,8 +202,8 @@ class SMPPIConfig:
             raise ValueError(
                 f"integration must be one of ['offset', 'cumulative'], got {self.integration!r}"
             )
-        low = np.asarray(self.derivative_low, dtype=np.float64)
-        high = np.asarray(self.derivative_high, dtype=np.float64)
+        low = _float_array("derivative_low", self.derivative_low)
+        high = _float_array("derivative_high", self.derivative_high)
         if np.any(np.broadcast_to(low, np.broadcast_shapes(low.shape, high.shape)) > high):
             raise ValueError(
                 "derivative_low must not exceed derivative_high, "
@@ -212,13 +223,13 @@ def _check_common(cfg: MPPIConfig | SMPPIConfig) -> None:
         raise ValueError(f"control_cost_weight (gamma) must be >= 0 or None, got {gamma!r}")
     if not 0.0 <= cfg.zero_mean_fraction < 1.0:
         raise ValueError(f"zero_mean_fraction must be in [0, 1), got {cfg.zero_mean_fraction!r}")
-    sigma = np.asarray(cfg.noise_sigma, dtype=np.float64)
+    sigma = _float_array("noise_sigma", cfg.noise_sigma)
     m = 1 if sigma.ndim == 0 else sigma.shape[0]
     sigma = _as_matrix("noise_sigma", cfg.noise_sigma, m)
     if not np.allclose(sigma, sigma.T) or np.linalg.eigvalsh(sigma).min() <= 0:
         raise ValueError(f"noise_sigma must be symmetric positive definite, got {sigma.tolist()}")
-    low = np.asarray(cfg.action_low, dtype=np.float64)
-    high = np.asarray(cfg.action_high, dtype=np.float64)
+    low = _float_array("action_low", cfg.action_low)
+    high = _float_array("action_high", cfg.action_high)
     if np.any(np.broadcast_to(low, np.broadcast_shapes(low.shape, high.shape)) > high):
         raise ValueError(
             f"action_low must not exceed action_high, got {low.tolist()} > {high.tolist()}"
