@@ -76,8 +76,8 @@ def one_torch_thread() -> Iterator[None]:
     Why: an MPC act runs torch ops (noise, clamps, SMPPI's integration, the update) around its
     blocked rollout. On several threads those ops leave torch's OpenMP threads spinning on the
     cores the block threads then need: on the 2-core machine a K = 10000 kart act took 48 ms
-    (MPPI) and 53 ms (SMPPI) so, against 41 and 45.5 ms with those ops on one thread, which
-    costs them under 1 ms. The agent of a blocked rollout wraps each act in this. The count is
+    (MPPI) and 53 ms (SMPPI) that way, against 41 and 45.5 ms with those ops on one thread,
+    which costs them under 1 ms. The agent of a blocked rollout wraps each act in this. The count is
     process-wide, as torch's is: not for use from several Python threads at once.
     """
     global _held_threads

@@ -163,7 +163,9 @@ def test_compiled_advance_equals_the_tensor_ops(dtype, friction):
     state = torch.zeros(model.state_size, dtype=dtype)
     if friction:
         state[-FRICTION_STATE:-1] = torch.tensor([0.9, 0.5, 0.5, 0.7])
-    terms = model._friction_terms(state, frame) if friction else frame.new_empty(0)
+    np_dtype = frame.numpy().dtype
+    terms = model._friction_terms(state, np_dtype) if friction else np.empty(0, np_dtype)
+    assert terms.dtype == np_dtype
     expected_terms = [0.9, 0.0, 10.0, -0.04, 20.0, 20.0, 0.01] if friction else []  # 10-20 flat
     assert terms.tolist() == pytest.approx(expected_terms)
     after = {}

@@ -352,10 +352,10 @@ class LearnedVehicleModel:
                 buf[..., -1, :] = 1.0
         return buf
 
-    def _friction_terms(self, state: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    def _friction_terms(self, state: torch.Tensor, dtype: np.dtype) -> np.ndarray:
         """:func:`friction_along_path` of one planning state as ``[ahead_0, p_j, width_j,
-        slope_j, ...]`` over the non-flat pieces only (a flat road costs nothing per step), in
-        ``like``'s dtype and on its device's host (``(1 + 3 n,)``)."""
+        slope_j, ...]`` ``(1 + 3 n,)`` over the non-flat pieces only (a flat road costs nothing
+        per step), in the rollout's ``dtype``, on the host whatever the rollout's device."""
         ahead: list[float] = state[-FRICTION_STATE:-1].tolist()
         points, terms = FRICTION_LOOKAHEAD, [ahead[0]]
         for j in range(len(points) - 1):
@@ -363,7 +363,7 @@ class LearnedVehicleModel:
             slope = (ahead[j + 1] - ahead[j]) / width
             if slope != 0.0:
                 terms += [points[j], width, slope]
-        return torch.tensor(terms, dtype=like.dtype)
+        return np.array(terms, dtype=dtype)
 
     @torch.inference_mode()
     def rollout(
@@ -446,16 +446,17 @@ class LearnedVehicleModel:
         past = state[POSE_DIM + nx :][: self.history_size].view(h - 1, self.pair, 1)
         pairs[: h - 1, : self.pair] = past
         distance = self._buffer(buffers, "distance", (k * self.friction,), like)
-        friction = like.new_empty(0)
+        np_dtype = np.dtype(str(like.dtype).removeprefix("torch."))
+        friction = np.empty(0, dtype=np_dtype)
         if self.friction:
             # The first layer weighs only the newest row's friction; zero, not unwritten memory
             # (0 * NaN is NaN), in the history rows.
             pairs[: h - 1, self.pair] = 0.0
             distance.fill_(float(state[-1]))
-            friction = self._friction_terms(state, like)
-            terms = friction.numpy()
-            scalar = terms.dtype.type
-            pairs[h - 1, self.pair] = float(_friction_at(scalar(state[-1]), terms, scalar(0)))
+            friction = self._friction_terms(state, np_dtype)
+            scalar = np_dtype.type
+            mu_0 = _friction_at(scalar(float(state[-1])), friction, scalar(0))
+            pairs[h - 1, self.pair] = float(mu_0)
         pairs[h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx, None]
         pairs[h - 1 :, nx : self.pair] = actions.permute(1, 2, 0)
         frame.copy_(state[: POSE_DIM + nx, None].expand(-1, k))
@@ -486,7 +487,7 @@ class LearnedVehicleModel:
         delta: torch.Tensor,
         pairs: torch.Tensor,
         distance: torch.Tensor,
-        friction: torch.Tensor,
+        friction: np.ndarray,
         compiled: bool | None = None,
     ) -> Callable[[int | None], None]:
         """One rollout step after the network, as ``advance(row)``: the midpoint rule of
@@ -501,20 +502,20 @@ class LearnedVehicleModel:
         dt, nx, pair = self.dt, self.net.state_dim, self.pair
         if frame.device.type == "cpu" if compiled is None else compiled:
             frame_np, delta_np, pairs_np = frame.numpy(), delta.numpy(), pairs.numpy()
-            distance_np, friction_np = distance.numpy(), friction.numpy()
+            distance_np = distance.numpy()
             # In the frame's dtype, as the tensor ops take their scalars.
             factors = np.array([0.5, dt, 0.5 * dt, 0.0], dtype=frame_np.dtype)
             no_row = pairs_np[0, :0]
 
             def advance_compiled(row: int | None) -> None:
                 next_row = no_row if row is None else pairs_np[row]
-                _advance_into(frame_np, delta_np, factors, next_row, distance_np, friction_np)
+                _advance_into(frame_np, delta_np, factors, next_row, distance_np, friction)
 
             return advance_compiled
         pose, vel = frame[:POSE_DIM], frame[POSE_DIM:]
         mid = torch.empty_like(delta)
         psi_mid, cos, sin, tmp = delta.new_empty((4, delta.shape[1])).unbind(0)
-        terms = friction[1:].view(-1, 3).tolist()
+        terms = friction[1:].reshape(-1, 3).tolist()
 
         def advance(row: int | None) -> None:
             if self.friction:
