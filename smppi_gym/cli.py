@@ -26,12 +26,14 @@ def _pendulum_study(args: argparse.Namespace) -> int:
     from smppi_gym.runner.backends import Execution
     from smppi_gym.studies import pendulum as study
     from smppi_gym.studies import pendulum_failures, pendulum_tuning
+    from smppi_gym.studies.provenance import tuning_label
 
     preset = load_env_preset(args.env_preset)
     if args.tuning_seeds:
         preset = dataclasses.replace(preset, tuning_seeds=tuple(args.tuning_seeds))
     out = Path(args.out)
     overrides: dict[str, dict[str, float]] = {}
+    tuned = args.tuned
     if args.tuned:
         overrides = {
             m: c["overrides"] for m, c in json.loads(Path(args.tuned).read_text())["chosen"].items()
@@ -60,6 +62,7 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         overrides = pendulum_tuning.tune(
             preset, methods, out, execution, steps, min_seeds=min_seeds
         )
+        tuned = str(out / "tuning.json")
         print((out / "tuning.json").read_text())
     study.run_study(
         preset,
@@ -70,6 +73,7 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         steps=steps,
         execution=execution,
         overrides=overrides,
+        tuning=tuning_label(tuned),
     )
     print((out / "table.md").read_text())
     if args.failures:
@@ -126,6 +130,7 @@ def _kart_study(args: argparse.Namespace) -> int:
         methods=args.methods or study.METHODS,
         seeds=seeds,
         overrides=overrides,
+        tuned=args.tuned,
         gif=not args.no_gif,
         **common,
     )

@@ -253,6 +253,8 @@ def test_row_reports_physical_smoothness_and_plan_change(quick_mpc_episode):
     assert row["da_steer_rad"] == pytest.approx(np.abs(np.diff(a[:, 0])).mean())
     assert row["plan_change_steer"] > 0 and row["act_ms_median"] > 0
     assert row["model"] == "learned" and row["steps"] == 150
+    provenance = (row["scenario"], row["weights"], row["track_margin_m"], row["tuning"])
+    assert provenance == ("kart_study", "vehicle_mlp", 0.0, "preset")
 
 
 def test_friction_draws_are_seeded_and_stay_away_from_validation():
@@ -339,6 +341,8 @@ def test_quick_tuning_writes_grid_and_chosen_points(tmp_path):
     assert chosen["score"] == best
     csv_text = (tmp_path / "validation" / "tuning.csv").read_text().splitlines()
     assert csv_text[0].startswith("grid,") and len(csv_text) == 7
+    assert csv_text[0].endswith(",scenario,weights,track_margin_m,tuning")
+    assert csv_text[1].endswith(",kart_tuning,vehicle_mlp,0.0,grid")
     tuned = study.load_tuned(tmp_path / "validation" / "tuning.json")
     assert tuned["learned/mppi"] == chosen["overrides"]
     assert json.loads((tmp_path / "validation" / "tuning.json").read_text())["seeds"] == [100]

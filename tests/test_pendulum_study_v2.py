@@ -1,5 +1,6 @@
 """The pendulum study's second edition: tuning protocol v2, failure classes, quick end to end."""
 
+import csv
 import json
 import math
 
@@ -148,6 +149,13 @@ def test_quick_v2_tuning_study_and_failure_replays_end_to_end(tmp_path):
         "failures.md",
     ):
         assert (out / name).is_file(), name
+    with (out / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["scenario"], r["weights"], r["tuning"]) for r in rows} == {
+        ("tiny", "none", str(out / "tuning.json"))
+    }
+    with (out / "tuning_episodes.csv").open() as f:
+        assert {r["tuning"] for r in csv.DictReader(f)} == {"grid"}
     grid = json.loads((out / "tuning_grid.json").read_text())
     chosen = json.loads((out / "tuning.json").read_text())["chosen"]
     for method in ("mppi", "smppi"):

@@ -32,6 +32,7 @@ from smppi_gym.runner.episodes import EpisodeResult
 from smppi_gym.runner.specs import EpisodeSpec
 from smppi_gym.runner.specs import make_specs as runner_specs
 from smppi_gym.studies.kart_report import gif_end_s, gif_pair, markdown_table, write_figures
+from smppi_gym.studies.provenance import GRID_TUNING, provenance, tuning_label
 from smppi_gym.suites.kart import corner_extremes
 from smppi_gym.suites.kart_figures import CORNERS
 
@@ -254,11 +255,15 @@ def _mean_abs_diff(actions: np.ndarray) -> list[float]:
     )
 
 
-def episode_row(episode: EpisodeResult) -> dict[str, Any]:
+def episode_row(
+    episode: EpisodeResult, scenario: str = STUDY_PRESETS["validation"], tuning: str = "preset"
+) -> dict[str, Any]:
     """The study's view of one episode: the kart suite's scores (laps, resets, lap and corner
     times, slowest corner speed, max slip), per corner min speed (km/h) and max slip (deg),
     progress (m), mean |delta a| per action dimension in physical units, plan change (fraction
-    of the action range, NaN for agents without a plan) and the median act time."""
+    of the action range, NaN for agents without a plan), the median act time, the config
+    overrides and the run's provenance (:mod:`smppi_gym.studies.provenance`: ``scenario``, the
+    env preset's name, the model weights, the cost's track margin and ``tuning``)."""
     from smppi_gym.envs.kart.core import OFF_TRACK_PENALTY
     from smppi_gym.suites.kart_study_figures import physical_actions
 
@@ -283,6 +288,7 @@ def episode_row(episode: EpisodeResult) -> dict[str, Any]:
     row["plan_change_steer"], row["plan_change_speed"] = episode.metrics["plan_change"][:2]
     row["act_ms_median"] = float(np.median(episode.act_seconds) * 1e3)
     row["overrides"] = json.dumps(spec.table_updates.get("config", {}), sort_keys=True)
+    row.update(provenance(spec, scenario, tuning))
     return row
 
 
@@ -390,7 +396,10 @@ def tune(
         specs += batch
     folder = out / scenario
     episodes, failures = _run(specs, folder / "tuning_episodes", workers, backend, progress)
-    rows = [{"grid": point_of[ep.spec.episode_id], **episode_row(ep)} for ep in episodes]
+    rows = [
+        {"grid": point_of[ep.spec.episode_id], **episode_row(ep, preset.name, GRID_TUNING)}
+        for ep in episodes
+    ]
     write_csv(folder / "tuning.csv", rows)
     chosen: dict[str, Any] = {}
     for model, m in itertools.product(models, mpc):
@@ -462,17 +471,21 @@ def run_study(
     backend: str = "local",
     progress: bool = True,
     gif: bool = True,
+    tuned: str | Path | None = None,
 ) -> StudyResult:
     """Run the study (resuming from ``OUT/<scenario>/episodes/``) and write, in
     ``OUT/<scenario>/``, ``episodes.csv``, ``table.md`` (ours beside the paper's), the figures
-    and, with ``gif``, ``kart_mppi_smppi.gif`` (MPPI and SMPPI through C1-C2, learned model)."""
+    and, with ``gif``, ``kart_mppi_smppi.gif`` (MPPI and SMPPI through C1-C2, learned model).
+    ``tuned`` names the tuning file ``overrides`` came from (the rows' ``tuning`` column;
+    ``None`` with overrides: ``overrides``)."""
     from smppi_gym.suites.kart_study_figures import write_side_by_side_gif
 
     preset = study_preset(scenario, size, seeds)
     specs = make_specs(preset, methods, models, scenario, size, overrides)
     folder = out / scenario
     episodes, failures = _run(specs, folder / "episodes", workers, backend, progress)
-    rows = [episode_row(ep) for ep in episodes]
+    tuning = tuning_label(tuned) if tuned is not None or not overrides else "overrides"
+    rows = [episode_row(ep, preset.name, tuning) for ep in episodes]
     write_csv(folder / "episodes.csv", rows)
     title = (
         f"KartTrack {scenario} friction, {size.laps} laps, {preset.steps} steps, seeds "

@@ -28,6 +28,7 @@ from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import EpisodeResult
 from smppi_gym.runner.specs import EpisodeSpec
 from smppi_gym.runner.specs import make_specs as runner_specs
+from smppi_gym.studies.provenance import PRESET_TUNING, provenance
 from smppi_gym.suites.pendulum import success_step
 
 REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
@@ -41,7 +42,8 @@ DEFAULT_METHODS = REQUIRED_METHODS + EXTRA_METHODS + BEYOND_PAPER
 
 @dataclass(frozen=True)
 class StudyRow:
-    """One study episode as the study's table and CSV see it."""
+    """One study episode as the study's table and CSV see it; the last four fields say which
+    run it comes from (:mod:`smppi_gym.studies.provenance`)."""
 
     method: str
     label: str
@@ -56,15 +58,20 @@ class StudyRow:
     smoothness_sm: float
     act_ms_median: float
     overrides: str
+    scenario: str
+    weights: str
+    track_margin_m: float | str
+    tuning: str
 
 
 StudyEpisode = tuple[StudyRow, np.ndarray, np.ndarray]
 """A study row with the episode's per-step costs (N,) and applied torques (N,)."""
 
 
-def study_row(episode: EpisodeResult) -> StudyRow:
+def study_row(episode: EpisodeResult, scenario: str = "", tuning: str = PRESET_TUNING) -> StudyRow:
     """The study's view of a runner episode: success by the authors' criterion and the
-    smoothness of the torque normalised by its range (the runner's metrics)."""
+    smoothness of the torque normalised by its range (the runner's metrics); ``scenario`` (the
+    env preset's name) and ``tuning`` as the study ran them."""
     spec = episode.spec
     step = success_step(episode.costs)
     return StudyRow(
@@ -81,6 +88,7 @@ def study_row(episode: EpisodeResult) -> StudyRow:
         smoothness_sm=float(episode.metrics["smoothness_sm"][0]),
         act_ms_median=float(np.median(episode.act_seconds) * 1e3),
         overrides=json.dumps(spec.table_updates.get("config", {}), sort_keys=True),
+        **provenance(spec, scenario, tuning),
     )
 
 
@@ -117,17 +125,21 @@ def run_specs(
     folder: Path,
     execution: Execution,
     source: str = "env preset",
+    *,
+    scenario: str = "",
+    tuning: str = PRESET_TUNING,
 ) -> list[StudyEpisode]:
     """Check the specs (:func:`~smppi_gym.runner.checks.check_specs`, errors naming ``source``,
     the env preset's file, or the agent preset's), then run (or resume from ``folder``) them on
     the comparison runner with ``execution``'s backend; ``ValueError`` naming the failed
-    episodes if any failed."""
+    episodes if any failed. The rows carry ``scenario`` (the env preset's name) and ``tuning``
+    (:func:`~smppi_gym.studies.provenance.tuning_label`)."""
     check_specs(specs, source)
     episodes, failures, _ = execution.run(specs, folder)
     if failures:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
         raise ValueError(f"{len(failures)} study episode(s) failed: {listed}")
-    return [(study_row(ep), ep.costs, ep.actions[:, 0]) for ep in episodes]
+    return [(study_row(ep, scenario, tuning), ep.costs, ep.actions[:, 0]) for ep in episodes]
 
 
 def write_csv(path: Path, results: Sequence[StudyRow]) -> None:
@@ -305,11 +317,20 @@ def run_study(
     steps: int | None = None,
     execution: Execution | None = None,
     overrides: dict[str, dict[str, float]] | None = None,
+    tuning: str = PRESET_TUNING,
 ) -> list[StudyRow]:
     """Run the study (on ``execution``, default 2 local workers) and write ``episodes.csv``,
-    ``costs.npz``, ``table.md`` and the figure(s)."""
+    ``costs.npz``, ``table.md`` and the figure(s). ``tuning`` names where ``overrides`` come
+    from (the tuning file; the rows' ``tuning`` column)."""
     specs = make_specs(preset, methods, models, seeds or preset.seeds, steps, overrides)
-    out = run_specs(specs, out_dir / "episodes", execution or Execution(), source=preset.origin)
+    out = run_specs(
+        specs,
+        out_dir / "episodes",
+        execution or Execution(),
+        source=preset.origin,
+        scenario=preset.name,
+        tuning=tuning,
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [r for r, _, _ in out]
     write_csv(out_dir / "episodes.csv", results)

@@ -37,6 +37,7 @@ import numpy as np
 from smppi_gym.presets import EnvPreset, load_agent_preset
 from smppi_gym.runner.backends import Execution
 from smppi_gym.studies.pendulum import StudyRow, make_specs, run_specs, write_csv
+from smppi_gym.studies.provenance import GRID_TUNING
 
 PROTOCOL = "pendulum-tuning/2"
 SCORE = "most successes, then fewest mean steps to success, then lowest total cost"
@@ -180,7 +181,14 @@ def tune(
                 {m: overrides},
                 tag=f"__v2grid{k}",
             )
-    episodes = run_specs(specs, out_dir / "tuning_episodes", execution, source=preset.origin)
+    episodes = run_specs(
+        specs,
+        out_dir / "tuning_episodes",
+        execution,
+        source=preset.origin,
+        scenario=preset.name,
+        tuning=GRID_TUNING,
+    )
     rows = [r for r, _, _ in episodes]
     out_dir.mkdir(parents=True, exist_ok=True)
     write_csv(out_dir / "tuning_episodes.csv", rows)
