@@ -20,7 +20,8 @@ from smppi_gym.envs.kart.env import (
     TrackGeometry,
     plot_trajectories,
 )
-from smppi_gym.envs.kart.track import friction_profile, make_track, unwrap_s
+from smppi_gym.envs.kart.friction import friction_profile
+from smppi_gym.envs.kart.track import make_track, unwrap_s
 from smppi_gym.envs.kart.vector import KartTrackVectorEnv
 
 ENV_ID = "smppi_gym/KartTrack-v0"

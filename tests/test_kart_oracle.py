@@ -4,8 +4,9 @@ import torch
 
 from smppi_gym.agents.reference_driver import ReferenceDriver
 from smppi_gym.envs.kart.env import KartTrackEnv
+from smppi_gym.envs.kart.friction import friction_profile
 from smppi_gym.envs.kart.oracle import FrictionMap, OracleKartModel
-from smppi_gym.envs.kart.track import friction_profile, make_track
+from smppi_gym.envs.kart.track import make_track
 
 
 def test_friction_map_follows_the_zones_and_falls_back_outside():

@@ -11,7 +11,7 @@ import pytest
 
 import smppi_gym  # noqa: F401
 from smppi_gym.cli import main
-from smppi_gym.envs.kart.track import friction_profile
+from smppi_gym.envs.kart.friction import friction_profile
 from smppi_gym.runner.episodes import run_spec
 from smppi_gym.studies import kart as study
 from smppi_gym.studies.kart_report import PAPER_CORNER_TIMES, cell, markdown_table

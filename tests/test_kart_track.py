@@ -9,24 +9,17 @@ import numpy as np
 import pytest
 import torch
 
-from smppi_gym.envs.kart.track import (
-    KART_CORNERS,
-    SCENARIOS,
-    CostMap,
-    Segment,
-    Skidpad,
-    Track,
+from smppi_gym.envs.kart.cost_map import CostMap
+from smppi_gym.envs.kart.friction import SCENARIOS, friction_profile
+from smppi_gym.envs.kart.layout import KART_CORNERS, Segment, kart_segments, solve_straights
+from smppi_gym.envs.kart.skidpad import Skidpad
+from smppi_gym.envs.kart.track import Track, make_track, unwrap_s, wrap_angle
+from smppi_gym.envs.kart.track_checks import (
     cost_map_error,
     difficulty_table,
     format_difficulty_table,
-    friction_profile,
-    kart_segments,
-    make_track,
-    plot_track,
-    solve_straights,
-    unwrap_s,
-    wrap_angle,
 )
+from smppi_gym.envs.kart.track_plot import plot_track
 
 L = 1016.0
 

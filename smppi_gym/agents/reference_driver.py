@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 
 from smppi_gym.agents.base import check_observation
 from smppi_gym.envs.kart.env import TrackGeometry
-from smppi_gym.envs.kart.track import Course, FrictionProfile, friction_profile
+from smppi_gym.envs.kart.friction import FrictionProfile, friction_profile
+from smppi_gym.envs.kart.skidpad import Course
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 FloatArray = NDArray[np.float64]

@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from smppi_gym.envs.kart.track import N_CORNERS, friction_profile
+from smppi_gym.envs.kart.friction import N_CORNERS, friction_profile
 
 HELD_OUT = ("validation",)
 """The named friction scenarios a drawn profile must stay away from."""

@@ -54,7 +54,7 @@ def _speed_panel(ax: Any, episode: Any, course: Any, friction: Any, norm: Any) -
     """One method's path over the grey friction map, coloured by speed; red x = left the track."""
     from matplotlib.collections import LineCollection
 
-    from smppi_gym.envs.kart.track import plot_track
+    from smppi_gym.envs.kart.track_plot import plot_track
 
     plot_track(ax, course, friction, cmap="Greys", mu_range=(0.0, 1.6), labels=True)
     states = np.asarray(episode.states, dtype=np.float64)

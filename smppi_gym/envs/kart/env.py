@@ -2,7 +2,8 @@
 
 The car world of Kim et al. (RA-L 2022, section V), standing in for CarMaker. The plant is the
 dynamic single-track model of :mod:`smppi_gym.envs.kart.vehicle` (10 RK4 substeps per 0.1 s
-step, numba); the circuit and its friction zones are :mod:`smppi_gym.envs.kart.track`.
+step, numba); the circuit and its friction zones are :mod:`smppi_gym.envs.kart.track` and
+:mod:`smppi_gym.envs.kart.friction`.
 
 ## Action space
 
@@ -112,13 +113,13 @@ off_track="reset", open_area=False, render_mode=None, render_backend="auto", par
 start_noise=0.0)``
 
 - ``scenario``, ``mu``, ``corner_mu``, ``base_mu``: the friction, by
-  :func:`~smppi_gym.envs.kart.track.friction_profile` (``ValueError`` naming the valid choices);
+  :func:`~smppi_gym.envs.kart.friction.friction_profile` (``ValueError`` naming the valid choices);
   every friction must lie in ``[params.mu_min, params.mu_max]`` (0.05 .. 2), the car model's
   range. ``scenario`` may instead be a :class:`~smppi_gym.envs.kart.scenario.KartScenario`
   (then without the world arguments); ``env.scenario`` holds the one in use.
 - ``normalize_actions``, ``open_area``: ``bool`` only (``TypeError`` for ``"false"``, ``0``...).
 - ``direction``: ``"ccw"`` or ``"cw"`` (the paper collects data both ways).
-- ``open_area=True``: a flat :class:`~smppi_gym.envs.kart.track.Skidpad` with no boundaries and
+- ``open_area=True``: a flat :class:`~smppi_gym.envs.kart.skidpad.Skidpad` with no boundaries and
   one friction ``mu`` (default 1.0), for sliding manoeuvres; s = X, lateral = Y, nothing is
   off the track and laps are 1016 m of progress along +X.
 - The road friction used over a step is the one under the car at the step's start (exact zones).

@@ -16,7 +16,9 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from smppi_gym.envs.kart.track import TRACK_LENGTH, Course, FrictionProfile, Skidpad
+from smppi_gym.envs.kart.friction import FrictionProfile
+from smppi_gym.envs.kart.layout import TRACK_LENGTH
+from smppi_gym.envs.kart.skidpad import Course, Skidpad
 
 FloatArray = NDArray[np.float64]
 

@@ -15,7 +15,8 @@ import math
 import numpy as np
 import torch
 
-from smppi_gym.envs.kart.track import Course, FrictionProfile
+from smppi_gym.envs.kart.friction import FrictionProfile
+from smppi_gym.envs.kart.skidpad import Course
 from smppi_gym.envs.kart.vehicle import VehicleParams
 from smppi_gym.envs.kart.vehicle_torch import VehicleTwin
 

@@ -13,8 +13,9 @@ import warnings
 from typing import Any
 
 from smppi_gym.envs.kart.checks import check_choice
+from smppi_gym.envs.kart.friction import FrictionProfile
 from smppi_gym.envs.kart.render_numpy import NumpyRenderer
-from smppi_gym.envs.kart.track import Course, FrictionProfile
+from smppi_gym.envs.kart.skidpad import Course
 
 RENDER_BACKENDS = ("auto", "highway", "numpy")
 

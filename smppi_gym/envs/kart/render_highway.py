@@ -11,8 +11,8 @@ straight piece and a ``CircularLane`` per arc piece of at most 90 degrees (highw
 180 degrees or more project wrongly), 8 m wide with continuous lines on both edges, cut also at
 every friction-zone boundary so that each piece lies in one zone. Each piece's ground is filled
 with its zone's friction colour (viridis over mu in [0.4, 1.0], the colours of
-:func:`~smppi_gym.envs.kart.track.plot_track`): our own polygon through ``lane.position`` at the
-lane's edges, under the lanes. The edge lines are then drawn over it by ``LaneGraphics.display``
+:func:`~smppi_gym.envs.kart.track_plot.plot_track`): our own polygon through ``lane.position`` at
+the lane's edges, under the lanes. The edge lines are then drawn over it by ``LaneGraphics.display``
 (the lane loop of ``RoadGraphics.display``, without its grey fill, which would cover the
 shading), and the car by ``VehicleGraphics.display`` from a minimal vehicle-like object.
 
@@ -40,8 +40,10 @@ from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.graphics import VehicleGraphics
 
+from smppi_gym.envs.kart.friction import FrictionProfile
 from smppi_gym.envs.kart.render_numpy import frame_extent
-from smppi_gym.envs.kart.track import Course, FrictionProfile, Track
+from smppi_gym.envs.kart.skidpad import Course
+from smppi_gym.envs.kart.track import Track
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 MAX_ARC = 0.5 * math.pi

@@ -14,7 +14,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from smppi_gym.envs.kart.track import Course, FrictionProfile, Track, plot_track
+from smppi_gym.envs.kart.friction import FrictionProfile
+from smppi_gym.envs.kart.skidpad import Course
+from smppi_gym.envs.kart.track import Track
+from smppi_gym.envs.kart.track_plot import plot_track
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 if TYPE_CHECKING:

@@ -15,15 +15,9 @@ from typing import Any
 import numpy as np
 
 from smppi_gym.envs.kart.checks import check_bool, check_choice, check_real
-from smppi_gym.envs.kart.track import (
-    SCENARIOS,
-    Course,
-    FrictionProfile,
-    Skidpad,
-    Track,
-    friction_profile,
-    make_track,
-)
+from smppi_gym.envs.kart.friction import SCENARIOS, FrictionProfile, friction_profile
+from smppi_gym.envs.kart.skidpad import Course, Skidpad
+from smppi_gym.envs.kart.track import Track, make_track
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 SCENARIO_KEYS = ("scenario", "mu", "corner_mu", "base_mu", "direction", "open_area", "params")

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from smppi_gym.envs.kart import vehicle as V
 from smppi_gym.envs.kart.checks import check_real
 from smppi_gym.envs.kart.geometry import G_CURVATURE, TrackGeometry
-from smppi_gym.envs.kart.track import Course
+from smppi_gym.envs.kart.skidpad import Course
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
 FloatArray = NDArray[np.float64]

@@ -3,7 +3,7 @@
 ``c(x) = alpha_track Track + alpha_speed Speed + alpha_slip Slip`` with
 
 - ``Track = 0.9^t * 10000 * M(X, Y)``, M = 1 outside the track and 0 inside (the signed-distance
-  cost map of :mod:`smppi_gym.envs.kart.track`, bilinear, thresholded at the edge);
+  cost map of :mod:`smppi_gym.envs.kart.cost_map`, bilinear, thresholded at the edge);
 - ``Speed = (v_x - v_ref)^2``;
 - ``Slip = sigma^2 + 10000 * I(|sigma| > 0.2)``, ``sigma = -atan(v_y / |v_x|)``.
 
@@ -22,8 +22,9 @@ import numba
 import numpy as np
 import torch
 
+from smppi_gym.envs.kart.cost_map import signed_distance_at
+from smppi_gym.envs.kart.skidpad import Course
 from smppi_gym.envs.kart.spaces import LOOKAHEAD
-from smppi_gym.envs.kart.track import Course, signed_distance_at
 from smppi_gym.parallel import threads_for
 
 
