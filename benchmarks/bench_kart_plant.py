@@ -23,6 +23,8 @@ import numpy as np
 import torch
 
 from smppi_gym.envs.kart import vehicle as V
+from smppi_gym.envs.kart import vehicle_numba as VN
+from smppi_gym.envs.kart import vehicle_reference as VR
 from smppi_gym.envs.kart.vehicle_torch import VehicleTwin
 
 HORIZON = 40
@@ -45,7 +47,7 @@ def median_seconds(run: Callable[[], object], repeats: int) -> tuple[float, floa
 
 def driving_inputs(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(n, 10)`` states at 5-15 m/s, ``(n, 2)`` weaving actions, ``(n,)`` mu in 0.45-1.0."""
-    states = np.array([V.make_state(v_x=v) for v in rng.uniform(5.0, 15.0, n)])
+    states = np.array([VR.make_state(v_x=v) for v in rng.uniform(5.0, 15.0, n)])
     actions = np.stack([rng.uniform(-4.0, 4.0, n), rng.uniform(5.0, 15.0, n)], axis=1)
     return states, actions, rng.uniform(0.45, 1.0, n)
 
@@ -67,21 +69,21 @@ def main() -> None:
     def single() -> None:
         state = states[0]
         for i in range(n_single):
-            state = V.step(state, actions[i % 64], mus[0], packed)
+            state = VN.step(state, actions[i % 64], mus[0], packed)
 
     n_ref = 100
 
     def reference() -> None:
         state = states[0]
         for i in range(n_ref):
-            state, _ = V.reference_step(state, actions[i % 64], mus[0], params)
+            state, _ = VR.reference_step(state, actions[i % 64], mus[0], params)
 
     n_batch = 500
 
     def batch() -> None:
         s = states
         for _ in range(n_batch):
-            s = V.step_batch(s, actions, mus, packed)
+            s = VN.step_batch(s, actions, mus, packed)
 
     for label, run, count, unit in (
         ("single car, numba:    ", single, n_single, "steps/s"),

@@ -13,6 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smppi_gym.envs.kart import vehicle as V
+from smppi_gym.envs.kart import vehicle_numba as VN
+from smppi_gym.envs.kart import vehicle_reference as VR
 from smppi_gym.envs.kart.vehicle_torch import VehicleTwin
 
 PARAMS = V.VehicleParams()
@@ -45,7 +47,7 @@ def rollout(state: np.ndarray, action: np.ndarray, mu: float, n_steps: int) -> n
     """``(n_steps + 1, 10)`` numba states under a constant action."""
     states = [np.asarray(state, dtype=np.float64)]
     for _ in range(n_steps):
-        states.append(V.step(states[-1], action, mu, PACKED))
+        states.append(VN.step(states[-1], action, mu, PACKED))
     return np.array(states)
 
 
@@ -89,8 +91,8 @@ def test_numba_matches_reference() -> None:
     for _ in range(5):
         actions = random_actions(rng, 40)
         for i in range(40):
-            ref, _ = V.reference_step(states[i], actions[i], mus[i], PARAMS)
-            fast = V.step(states[i], actions[i], mus[i], PACKED)
+            ref, _ = VR.reference_step(states[i], actions[i], mus[i], PARAMS)
+            fast = VN.step(states[i], actions[i], mus[i], PACKED)
             np.testing.assert_allclose(fast, ref, rtol=0.0, atol=1e-10)
             states[i] = fast
 
@@ -99,8 +101,8 @@ def test_step_batch_matches_step() -> None:
     rng = np.random.default_rng(2)
     states, actions = random_states(rng, 64), random_actions(rng, 64)
     mus = rng.uniform(0.4, 1.0, 64)
-    batch = V.step_batch(states, actions, mus, PACKED)
-    single = np.array([V.step(states[i], actions[i], mus[i], PACKED) for i in range(64)])
+    batch = VN.step_batch(states, actions, mus, PACKED)
+    single = np.array([VN.step(states[i], actions[i], mus[i], PACKED) for i in range(64)])
     np.testing.assert_array_equal(batch, single)
 
 
@@ -110,13 +112,13 @@ def test_twin_matches_numba_in_float64() -> None:
     n = 8 * len(MUS)
     mus = np.repeat(MUS, 8)
     states = random_states(rng, n)
-    states[::4] = V.make_state()  # standing starts: kinematic blend and first shifts
+    states[::4] = VR.make_state()  # standing starts: kinematic blend and first shifts
     twin = VehicleTwin(PARAMS, dtype=torch.float64)
     twin_states = torch.tensor(states)
     gears_seen, low_speed_seen = set(), 0
     for _ in range(40):
         actions = random_actions(rng, n)
-        states = V.step_batch(states, actions, mus, PACKED)
+        states = VN.step_batch(states, actions, mus, PACKED)
         twin_states = twin.step(twin_states, torch.tensor(actions), torch.tensor(mus))
         np.testing.assert_allclose(twin_states.numpy(), states, rtol=0.0, atol=1e-8)
         gears_seen |= set(states[:, V.IGEAR].astype(int))
@@ -131,7 +133,7 @@ def test_twin_float32_tracks_float64_and_takes_scalar_mu() -> None:
     twin32 = VehicleTwin(PARAMS, dtype=torch.float32)
     out = twin32.step(torch.tensor(states, dtype=torch.float32), torch.tensor(actions), 0.8)
     assert out.dtype == torch.float32 and out.shape == (32, V.N_STATE) and out.is_contiguous()
-    expected = V.step_batch(states, actions, np.full(32, 0.8), PACKED)
+    expected = VN.step_batch(states, actions, np.full(32, 0.8), PACKED)
     np.testing.assert_allclose(out.double().numpy(), expected, rtol=1e-4, atol=1e-3)
 
 
@@ -147,7 +149,7 @@ def test_twin_rejects_bad_shapes() -> None:
 
 
 def test_acceleration_from_rest_reaches_40_kmh_and_shifts() -> None:
-    states = rollout(V.make_state(), np.array([0.0, 20.0]), 1.0, 100)
+    states = rollout(VR.make_state(), np.array([0.0, 20.0]), 1.0, 100)
     v, gear = states[:, V.IVX], states[:, V.IGEAR]
     t_40 = 0.1 * np.argmax(v >= 40.0 / 3.6)
     assert 3.0 < t_40 < 7.0
@@ -159,9 +161,9 @@ def test_each_shift_interrupts_the_drive_for_shift_time() -> None:
     """Substeps of 0.01 s: after each upshift the car coasts for exactly 0.3 s, then drives."""
     fine = replace(PARAMS, control_dt=PARAMS.substep)
     packed = fine.pack()
-    state, speeds, gears = V.make_state(params=fine), [], []
+    state, speeds, gears = VR.make_state(params=fine), [], []
     for _ in range(500):
-        state = V.step(state, np.array([0.0, 20.0]), 1.0, packed)
+        state = VN.step(state, np.array([0.0, 20.0]), 1.0, packed)
         speeds.append(state[V.IVX])
         gears.append(state[V.IGEAR])
     accel = np.diff(speeds) / fine.substep
@@ -174,7 +176,7 @@ def test_each_shift_interrupts_the_drive_for_shift_time() -> None:
 
 
 def test_braking_stops_and_holds() -> None:
-    start = V.make_state(v_x=15.0)
+    start = VR.make_state(v_x=15.0)
     states = rollout(start, np.array([0.0, 0.0]), 1.0, 60)
     v = states[:, V.IVX]
     assert np.all(v >= 0.0) and np.all(np.diff(v) <= 1e-12)
@@ -188,8 +190,8 @@ def test_braking_stops_and_holds() -> None:
 @pytest.mark.parametrize("mu", [0.5, 1.0])
 def test_full_lock_lateral_acceleration_saturates_at_mu_g(mu: float) -> None:
     action = np.array([PARAMS.steering_wheel_max, 12.0])
-    states = rollout(V.make_state(v_x=12.0), action, mu, 100)
-    a_y = [V.plant_info(s, action, mu, PARAMS)["lateral_acceleration"] for s in states]
+    states = rollout(VR.make_state(v_x=12.0), action, mu, 100)
+    a_y = [VR.plant_info(s, action, mu, PARAMS)["lateral_acceleration"] for s in states]
     assert max(abs(a) for a in a_y) <= mu * G * 1.001
     # At the limit: the sliding front tyres' force is tilted by the lock, cos(0.5) = 0.88.
     assert np.mean(a_y[-30:]) > 0.85 * mu * G
@@ -198,56 +200,56 @@ def test_full_lock_lateral_acceleration_saturates_at_mu_g(mu: float) -> None:
 
 def test_tyre_force_saturates_at_capacity_with_a_mu_free_slope() -> None:
     c, f_max = 1.2e5, 4000.0
-    assert V.fiala_lateral_force(1e-6, c, f_max) == pytest.approx(-c * 1e-6, rel=1e-4)
-    assert V.fiala_lateral_force(1e-6, c, 10 * f_max) == pytest.approx(-c * 1e-6, rel=1e-4)
-    assert V.fiala_lateral_force(3 * f_max / c, c, f_max) == pytest.approx(-f_max)
-    assert V.fiala_lateral_force(-1e3, c, f_max) == f_max
+    assert VR.fiala_lateral_force(1e-6, c, f_max) == pytest.approx(-c * 1e-6, rel=1e-4)
+    assert VR.fiala_lateral_force(1e-6, c, 10 * f_max) == pytest.approx(-c * 1e-6, rel=1e-4)
+    assert VR.fiala_lateral_force(3 * f_max / c, c, f_max) == pytest.approx(-f_max)
+    assert VR.fiala_lateral_force(-1e3, c, f_max) == f_max
     slips = np.linspace(0.0, 0.5, 200)
-    forces = np.array([-V.fiala_lateral_force(t, c, f_max) for t in slips])
+    forces = np.array([-VR.fiala_lateral_force(t, c, f_max) for t in slips])
     assert np.all(np.diff(forces) >= 0.0) and forces.max() <= f_max
 
 
 def test_steering_follows_the_command_within_rate_and_lock() -> None:
     action = np.array([2.0 * PARAMS.steering_wheel_max, 5.0])  # clipped to the lock
-    states = rollout(V.make_state(v_x=5.0), action, 0.8, 15)
+    states = rollout(VR.make_state(v_x=5.0), action, 0.8, 15)
     delta = states[:, V.IDELTA]
     assert np.all(np.abs(np.diff(delta)) <= PARAMS.road_wheel_rate_max * PARAMS.control_dt + 1e-12)
     assert np.all(np.abs(delta) <= PARAMS.road_wheel_lock)
     assert delta[4] == pytest.approx(0.4)  # at the rate limit until 0.05 rad from the command
     assert delta[-1] == pytest.approx(PARAMS.road_wheel_lock, abs=1e-6)
-    info = V.plant_info(states[-1], action, 0.8, PARAMS)
+    info = VR.plant_info(states[-1], action, 0.8, PARAMS)
     assert info["road_wheel_angle"] == delta[-1]
 
 
 def test_anti_windup_keeps_the_integrator_bounded_while_saturated() -> None:
-    states = rollout(V.make_state(), np.array([0.0, 30.0]), 0.45, 100)
+    states = rollout(VR.make_state(), np.array([0.0, 30.0]), 0.45, 100)
     # 10 s of a saturated drive limit (and shifts); without anti-windup ~ 30 m/s x 10 s
     assert np.all(np.abs(states[:, V.IPI]) < 1.0)
-    braking = rollout(V.make_state(v_x=25.0), np.array([0.0, 0.0]), 0.45, 100)
+    braking = rollout(VR.make_state(v_x=25.0), np.array([0.0, 0.0]), 0.45, 100)
     assert np.all(np.abs(braking[:, V.IPI]) < 1.0)
 
 
 def test_cruise_integrator_removes_the_steady_error() -> None:
-    states = rollout(V.make_state(v_x=8.0), np.array([0.0, 11.0]), 0.8, 300)
+    states = rollout(VR.make_state(v_x=8.0), np.array([0.0, 11.0]), 0.8, 300)
     assert states[-1, V.IVX] == pytest.approx(11.0, abs=1e-3)
     assert states[-1, V.IPI] > 0.0  # the integrator carries the rolling resistance and drag
 
 
 def test_trim_state_holds_its_speed() -> None:
-    start = V.make_state(v_x=11.0)
+    start = VR.make_state(v_x=11.0)
     states = rollout(start, np.array([0.0, 11.0]), 0.8, 20)
     np.testing.assert_allclose(states[:, V.IVX], 11.0, atol=1e-9)
     assert np.all(states[:, V.IGEAR] == start[V.IGEAR])
 
 
 def test_info_loads_and_slip_sign() -> None:
-    info = V.plant_info(V.make_state(v_x=10.0), np.array([0.0, 20.0]), 1.0, PARAMS)
+    info = VR.plant_info(VR.make_state(v_x=10.0), np.array([0.0, 20.0]), 1.0, PARAMS)
     total = info["normal_load_front"] + info["normal_load_rear"]
     assert total == pytest.approx(PARAMS.mass * G)
     assert info["normal_load_rear"] > PARAMS.mass * G * PARAMS.l_f / PARAMS.wheelbase
-    assert V.slip_angle(10.0, -1.0) == pytest.approx(math.atan(0.1))
-    assert V.slip_angle(0.0, 0.0) == 0.0
-    _, aux = V.reference_step(V.make_state(), np.array([99.0, -5.0]), 0.8, PARAMS)
+    assert VR.slip_angle(10.0, -1.0) == pytest.approx(math.atan(0.1))
+    assert VR.slip_angle(0.0, 0.0) == 0.0
+    _, aux = VR.reference_step(VR.make_state(), np.array([99.0, -5.0]), 0.8, PARAMS)
     np.testing.assert_array_equal(aux["action"], [PARAMS.steering_wheel_max, 0.0])
 
 
@@ -265,7 +267,7 @@ finite = st.floats(allow_nan=False, allow_infinity=False)
 def test_any_finite_input_gives_a_finite_admissible_state(
     state: list[float], action: list[float], mu: float
 ) -> None:
-    out = V.step(np.array(state), np.array(action), mu, PACKED)
+    out = VN.step(np.array(state), np.array(action), mu, PACKED)
     assert np.all(np.isfinite(out))
     assert out[V.IVX] >= 0.0 and abs(out[V.IDELTA]) <= PARAMS.road_wheel_lock
     assert out[V.IGEAR] in range(1, PARAMS.n_gears + 1)
@@ -281,9 +283,9 @@ def test_extreme_rollouts_stay_finite_in_every_implementation(seed: int, scale: 
     for _ in range(10):
         actions = rng.standard_normal((16, 2)) * scale
         mus = np.abs(rng.standard_normal(16)) * scale
-        states = V.step_batch(states, actions, mus, PACKED)
+        states = VN.step_batch(states, actions, mus, PACKED)
         twin_states = twin.step(twin_states, torch.tensor(actions), torch.tensor(mus))
         assert np.all(np.isfinite(states)) and bool(torch.isfinite(twin_states).all())
         assert np.all(states[:, V.IVX] >= 0.0)
-    ref, _ = V.reference_step(states[0], actions[0], mus[0], PARAMS)
+    ref, _ = VR.reference_step(states[0], actions[0], mus[0], PARAMS)
     assert np.all(np.isfinite(ref))

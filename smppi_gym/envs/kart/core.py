@@ -30,6 +30,7 @@ from smppi_gym.envs.kart.geometry import (
 from smppi_gym.envs.kart.laps import slip_angle
 from smppi_gym.envs.kart.scenario import KartScenario
 from smppi_gym.envs.kart.spaces import LOOKAHEAD, start_state
+from smppi_gym.envs.kart.vehicle_numba import step_batch
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -111,7 +112,7 @@ def advance_cars(
     """
     n = states.shape[0]
     phys = physical_batch(actions, normalize, low, high)
-    new = V.step_batch(states, phys, mu, params)
+    new = step_batch(states, phys, mu, params)
     proj, prev_action = np.empty((n, 4)), np.empty((n, 2))
     delta, reward, off = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
     half = 0.5 * length

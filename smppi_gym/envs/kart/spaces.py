@@ -21,6 +21,7 @@ from smppi_gym.envs.kart.checks import check_real
 from smppi_gym.envs.kart.geometry import G_CURVATURE, TrackGeometry
 from smppi_gym.envs.kart.skidpad import Course
 from smppi_gym.envs.kart.vehicle import VehicleParams
+from smppi_gym.envs.kart.vehicle_reference import make_state
 
 FloatArray = NDArray[np.float64]
 
@@ -99,7 +100,7 @@ def start_state(
     """A trim state at ``s`` (m), ``lateral`` (m), heading offset (rad) and ``speed`` (m/s)."""
     _, _, h, _ = course.centerline(s)
     px, py = course.to_xy(s, lateral)
-    return V.make_state(float(px), float(py), float(h) + heading, speed, params)
+    return make_state(float(px), float(py), float(h) + heading, speed, params)
 
 
 def _state_ranges(params: VehicleParams) -> dict[int, tuple[float, float, str]]:

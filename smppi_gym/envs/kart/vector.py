@@ -4,9 +4,10 @@
 ``vector_entry_point`` (the keyword arguments are those of
 :class:`~smppi_gym.envs.kart.env.KartTrackEnv`, less ``render_mode``; the id's 5000-step limit
 arrives as ``max_episode_steps``). The cars share one course, friction and observation mode and
-do not interact. Each step is one ``vehicle.step_batch`` call plus one batched exact projection,
-then a few vectorised numpy operations, so the physics, observations, rewards, off-track resets
-and lap counting are those of the single env (a test checks N = 1 against it step by step).
+do not interact. Each step is one ``vehicle_numba.step_batch`` call plus one batched exact
+projection, then a few vectorised numpy operations, so the physics, observations, rewards,
+off-track resets and lap counting are those of the single env (a test checks N = 1 against it step
+by step).
 
 Autoreset: ``AutoresetMode.NEXT_STEP`` (gymnasium's default). When car i terminates (``n_laps``
 laps, or leaving the track with ``off_track="terminate"``) or is truncated (``max_episode_steps``),

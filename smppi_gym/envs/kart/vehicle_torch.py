@@ -103,7 +103,7 @@ class VehicleTwin:
 
         Returns:
             The new states ``(K, 10)``, contiguous, in the twin's dtype and device. Inputs are
-            clipped as in :func:`~smppi_gym.envs.kart.vehicle.reference_step`.
+            clipped as in :func:`~smppi_gym.envs.kart.vehicle_reference.reference_step`.
         """
         if states.ndim != 2 or states.shape[1] != N_STATE:
             raise ValueError(f"states must be (K, {N_STATE}), got {tuple(states.shape)}")
@@ -176,7 +176,7 @@ class VehicleTwin:
     def _gearbox(
         self, gear_index: Tensor, timer: Tensor, v_x: Tensor, v_up: Tensor, v_down: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """The gearbox of :func:`~smppi_gym.envs.kart.vehicle.gearbox_update`, batched."""
+        """The gearbox of :func:`~smppi_gym.envs.kart.vehicle_reference.gearbox_update`, batched."""
         h = self.params.substep
         timer = timer - h
         timer = timer * torch.heaviside(timer - 0.5 * h, self._one)  # snap below half a substep
