@@ -48,7 +48,7 @@ import smppi_gym  # noqa: F401  (registers the envs)
 from smppi_gym.agents.factory import make_mpc_agent
 from smppi_gym.agents.reference_driver import ReferenceDriver
 from smppi_gym.envs.kart.scenario import make_scenario
-from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
+from smppi_gym.models.learned_vehicle import LearnedVehicleModel
 from smppi_gym.models.vehicle_training import load_default_vehicle_model, load_vehicle_variant
 from smppi_gym.presets import load_agent_preset
 

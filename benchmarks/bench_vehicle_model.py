@@ -15,7 +15,8 @@ import time
 
 import torch
 
-from smppi_gym.models.vehicle_mlp import LearnedVehicleModel, VehicleMLP
+from smppi_gym.models.learned_vehicle import LearnedVehicleModel
+from smppi_gym.models.vehicle_mlp import VehicleMLP
 
 
 def median_seconds(fn, repeats: int) -> float:

@@ -264,7 +264,8 @@ def _train_model(args: argparse.Namespace) -> int:
 def _dagger(args: argparse.Namespace) -> int:
     import torch
 
-    from smppi_gym.models.vehicle_mlp import TrainingConfig, load_model, save_model
+    from smppi_gym.models.vehicle_mlp import TrainingConfig
+    from smppi_gym.models.vehicle_mlp_files import load_model, save_model
     from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS
     from smppi_gym.studies.vehicle_dagger import DaggerConfig, run_dagger
 

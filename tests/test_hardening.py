@@ -22,7 +22,8 @@ from hypothesis import strategies as st
 
 from smppi_gym.agents.sb3 import SB3Agent, resolve_policy_path
 from smppi_gym.envs.pendulum import PendulumParams, PendulumSwingUpEnv
-from smppi_gym.models.vehicle_mlp import ModelMetadata, VehicleMLP, load_model, save_model
+from smppi_gym.models.vehicle_mlp import VehicleMLP
+from smppi_gym.models.vehicle_mlp_files import ModelMetadata, load_model, save_model
 from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS
 
 SHIPPED_POLICY = resolve_policy_path("pendulum_swingup_sac")

@@ -9,7 +9,8 @@ import pytest
 from smppi_gym.cli import main
 from smppi_gym.envs.kart.env import KartTrackEnv
 from smppi_gym.models.vehicle_data import Segment, load_segments, save_segments
-from smppi_gym.models.vehicle_mlp import TrainingConfig, VehicleMLP, load_model
+from smppi_gym.models.vehicle_mlp import TrainingConfig, VehicleMLP
+from smppi_gym.models.vehicle_mlp_files import load_model
 from smppi_gym.models.vehicle_training import (
     GRAVITY,
     grip_usage,

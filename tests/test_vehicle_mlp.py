@@ -7,19 +7,14 @@ import pytest
 import torch
 
 from smppi_gym.envs.kart.spaces import LOOKAHEAD
-from smppi_gym.models.vehicle_mlp import (
+from smppi_gym.models.learned_vehicle import (
     FRICTION_LOOKAHEAD,
     FRICTION_STATE,
     LearnedVehicleModel,
-    ModelMetadata,
-    TrainingConfig,
-    VehicleMLP,
     friction_along_path,
-    load_model,
-    make_windows,
-    save_model,
-    train_mlp,
 )
+from smppi_gym.models.vehicle_mlp import TrainingConfig, VehicleMLP, make_windows, train_mlp
+from smppi_gym.models.vehicle_mlp_files import ModelMetadata, load_model, save_model
 
 
 def metadata(h=2, plant="abc", friction=False):

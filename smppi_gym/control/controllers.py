@@ -20,7 +20,7 @@ cost is NaN or infinite get zero weight, and if all of them are, the previous pl
 
 ``rollout=`` replaces the horizon loop by a fused ``rollout(state (n,), actions (K, T, m)) ->
 state cost (K,)`` that computes the same sum (e.g.
-:meth:`smppi_gym.models.vehicle_mlp.LearnedVehicleModel.rollout`); ``dynamics`` and the costs
+:meth:`smppi_gym.models.learned_vehicle.LearnedVehicleModel.rollout`); ``dynamics`` and the costs
 are then used only for the first command's shape check. ``compile_rollout=True`` runs
 the loop (dynamics, running and terminal cost, all T steps) through ``torch.compile`` as one
 graph; see :func:`smppi_gym.control.compile.compiled_rollout`.

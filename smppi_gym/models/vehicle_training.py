@@ -29,15 +29,8 @@ import numpy as np
 import torch
 
 from smppi_gym.models.vehicle_data import Segment
-from smppi_gym.models.vehicle_mlp import (
-    ModelMetadata,
-    TrainingConfig,
-    VehicleMLP,
-    load_model,
-    make_windows,
-    save_model,
-    train_mlp,
-)
+from smppi_gym.models.vehicle_mlp import TrainingConfig, VehicleMLP, make_windows, train_mlp
+from smppi_gym.models.vehicle_mlp_files import ModelMetadata, load_model, save_model
 
 STATE_NAMES = ("v_x", "v_y", "r")
 ROLLOUT_STEPS = 40

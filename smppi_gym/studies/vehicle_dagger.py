@@ -39,14 +39,10 @@ from smppi_gym.control.controllers import MPPI, SMPPI
 from smppi_gym.envs.kart.env import KartTrackEnv
 from smppi_gym.envs.kart.scenario import scenario_from_env_kwargs
 from smppi_gym.envs.kart.task import KartCost, KartCostWeights, KartHistoryTask
+from smppi_gym.models.learned_vehicle import LearnedVehicleModel
 from smppi_gym.models.vehicle_data import Segment, load_segments, save_segments
-from smppi_gym.models.vehicle_mlp import (
-    LearnedVehicleModel,
-    ModelMetadata,
-    TrainingConfig,
-    VehicleMLP,
-    save_model,
-)
+from smppi_gym.models.vehicle_mlp import TrainingConfig, VehicleMLP
+from smppi_gym.models.vehicle_mlp_files import ModelMetadata, save_model
 from smppi_gym.models.vehicle_training import data_hash, train_and_evaluate
 from smppi_gym.presets import load_agent_preset
 from smppi_gym.studies.vehicle_data import drive
@@ -361,7 +357,7 @@ def model_error_report(
     :data:`HELD_OUT_MPC_FRICTION`), pooled: all states, and those at ``min_grip`` grip usage
     or above.
     Writes ``OUT/mpc_runs.npz``, ``OUT/model_errors.{md,json}``; returns the table."""
-    from smppi_gym.models.vehicle_mlp import load_model
+    from smppi_gym.models.vehicle_mlp_files import load_model
     from smppi_gym.models.vehicle_training import (
         held_out_segments,
         trajectory_error_table,

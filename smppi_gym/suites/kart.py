@@ -91,7 +91,7 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     """The paper's cost on the scenario's course, planning through the table's ``model``:
 
     - ``"learned"`` (default): the shipped history MLP
-      (:class:`~smppi_gym.models.vehicle_mlp.LearnedVehicleModel`) with
+      (:class:`~smppi_gym.models.learned_vehicle.LearnedVehicleModel`) with
       :class:`~smppi_gym.envs.kart.task.KartHistoryTask`, from the ``paper`` observation;
     - ``"oracle"``: :class:`~smppi_gym.envs.kart.oracle.OracleKartModel` (the plant's twin under
       the scenario's friction) with :class:`~smppi_gym.envs.kart.task.KartFullStateTask`, from
@@ -143,7 +143,7 @@ def _load_learned(name: str, params: Any, weights: str | None) -> Any:
     plant, at this control step)."""
     from pathlib import Path
 
-    from smppi_gym.models.vehicle_mlp import load_model
+    from smppi_gym.models.vehicle_mlp_files import load_model
     from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS, WEIGHTS_DIR
 
     path = DEFAULT_WEIGHTS if weights is None else Path(weights)
@@ -160,7 +160,7 @@ def _load_learned(name: str, params: Any, weights: str | None) -> Any:
 def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPCParts:
     """A learned history MLP and its task, planning through the model's fused rollout."""
     from smppi_gym.envs.kart.task import KartHistoryTask
-    from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
+    from smppi_gym.models.learned_vehicle import LearnedVehicleModel
 
     learned = LearnedVehicleModel(
         net, dt=params.control_dt, device=request.device, dtype=request.dtype

@@ -237,7 +237,7 @@ class KartHistoryTask:
     ``friction`` (a friction-aware model, beyond the paper): the ``paper_mu`` observation, whose
     last four values are the road friction at ``LOOKAHEAD`` (0, 10, 20, 40 m ahead); the
     planning state then ends in those four values and the distance travelled, 0 (the layout of
-    :class:`~smppi_gym.models.vehicle_mlp.LearnedVehicleModel`).
+    :class:`~smppi_gym.models.learned_vehicle.LearnedVehicleModel`).
     """
 
     action_dim: int = 2

@@ -304,7 +304,7 @@ class VehicleParams:
 
     def plant_hash(self) -> str:
         """A short hash of the packed parameters: a learned model trained on another plant is
-        refused (see :func:`smppi_gym.models.vehicle_mlp.load_model`)."""
+        refused (see :func:`smppi_gym.models.vehicle_mlp_files.load_model`)."""
         return hashlib.sha256(np.ascontiguousarray(self.pack()).tobytes()).hexdigest()[:16]
 
 
