@@ -9,12 +9,78 @@ import sys
 import time
 import warnings
 from collections.abc import Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
 TRAIN_RL_ENV_PRESET = "pendulum_swingup"
-RESUMABLE = ("compare", "pendulum-study")
+RESUMABLE = ("compare", "pendulum-study", "kart-study")
 """Subcommands that keep each finished episode on disk, so a rerun resumes."""
+DISTINCT = ("seeds", "tuning_seeds", "history")
+"""List options whose values must be distinct (a repeated seed would run one episode twice)."""
+FILE_OUT = ("train-rl",)
+"""Subcommands whose ``--out`` is a file (the others' is a folder)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments: one line naming the flag and what it accepts, exit status 2."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _number(text: str, kind: type, low: float, strict: bool) -> Any:
+    """``text`` as ``kind`` (int or float), finite, >= ``low`` (> with ``strict``)."""
+    import math
+
+    wanted = f"{'an integer' if kind is int else 'a number'} {'>' if strict else '>='} {low:g}"
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}") from None
+    if not math.isfinite(value) or value < low or (strict and value == low):
+        raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    return int(_number(text, int, 1, False))
+
+
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds)."""
+    return int(_number(text, int, 0, False))
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    return float(_number(text, float, 0, True))
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    return float(_number(text, float, 0, False))
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """What argparse's types cannot see: repeated values of :data:`DISTINCT`, and an ``--out``
+    that cannot be created or written (under a file, read-only); exits 2 naming the flag."""
+    from smppi_gym.runner.outputs import check_output_path
+
+    for dest in DISTINCT:
+        values = getattr(args, dest, None) or []
+        repeated = sorted({v for v in values if values.count(v) > 1})
+        if repeated:
+            flag = "--" + dest.replace("_", "-")
+            parser.error(f"argument {flag}: each value at most once, got {repeated[0]} twice")
+    if getattr(args, "out", None) is not None:
+        try:
+            check_output_path(args.out, is_file=args.command in FILE_OUT)
+        except ValueError as err:
+            parser.error(f"argument {err}")
+
+
 KART_TUNING_RULES = ("lap-time", "smooth")
 """``kart-study --tuning-rule`` (the keys of ``studies.kart.TUNING_RULES``; named here so the
 parser is built without importing the study)."""
@@ -184,11 +250,12 @@ def _compare(args: argparse.Namespace) -> int:
             figures=not args.no_figures,
         )
     print(result.table)
-    figures = "" if args.no_figures else " and figures"
+    wrote = [*result.outputs, "summary.json", "table.md"]
     print(
-        f"wrote {args.out}/episodes.csv, summary.json, actions.npz, table.md{figures} in "
+        f"wrote {', '.join(f'{args.out}/{n}' for n in wrote)} in "
         f"{time.perf_counter() - start:.0f} s ({result.ran} episodes run, {result.skipped} "
-        f"already on disk)"
+        f"already on disk, {len(result.failures)} failed)"
+        + (f"; removed the earlier run's {', '.join(result.removed)}" if result.removed else "")
     )
     for line in result.warnings:
         print(f"WARNING: {line}", file=sys.stderr)
@@ -332,10 +399,10 @@ def _add_pendulum_study(sub: Any) -> None:
     p.add_argument(
         "--models", nargs="+", default=["online_mlp"], choices=["online_mlp", "analytic"]
     )
-    p.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds")
-    p.add_argument("--steps", type=int, help="override the preset's steps per episode")
+    p.add_argument("--seeds", nargs="+", type=nonneg_int, help="override the preset's seeds")
+    p.add_argument("--steps", type=positive_int, help="override the preset's steps per episode")
     p.add_argument(
-        "--workers", type=int, default=2, help="worker processes (one torch thread each)"
+        "--workers", type=positive_int, default=2, help="worker processes (one torch thread each)"
     )
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--address", help="an existing Ray cluster (with --backend ray)")
@@ -357,7 +424,9 @@ def _add_pendulum_study(sub: Any) -> None:
         action="store_true",
         help="then classify every failing run and replay it (analytic model; exploratory data)",
     )
-    p.add_argument("--tuning-seeds", nargs="+", type=int, help="override the preset's tuning seeds")
+    p.add_argument(
+        "--tuning-seeds", nargs="+", type=nonneg_int, help="override the preset's tuning seeds"
+    )
     p.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
     p.add_argument(
         "--replot", action="store_true", help="redraw table.md and figures from a finished --out"
@@ -385,14 +454,20 @@ def _add_kart_study(sub: Any) -> None:
         choices=["learned", "oracle"],
         help="planning models (default: both; with --tune: learned)",
     )
-    k.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds (0 1 2)")
-    k.add_argument("--laps", type=int, help="laps per episode (default 5)")
-    k.add_argument("--steps", type=int, help="override the steps per episode (default 6000)")
-    k.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
+    k.add_argument(
+        "--seeds", nargs="+", type=nonneg_int, help="override the preset's seeds (0 1 2)"
+    )
+    k.add_argument("--laps", type=positive_int, help="laps per episode (default 5)")
+    k.add_argument(
+        "--steps", type=positive_int, help="override the steps per episode (default 6000)"
+    )
+    k.add_argument(
+        "--workers", type=positive_int, default=2, help="parallel workers (one torch thread)"
+    )
     k.add_argument("--backend", default="local", choices=["local", "ray"])
     k.add_argument(
         "--track-margin",
-        type=float,
+        type=nonneg_float,
         default=0.0,
         help="beyond the paper: every MPC row's cost counts a state this many m inside the "
         "edge as off the track (default 0, the paper's cost)",
@@ -413,7 +488,7 @@ def _add_kart_study(sub: Any) -> None:
         "--quick", action="store_true", help="smoke run: 1 seed, 150 steps, K = 64, T = 10"
     )
     k.add_argument("--tune", action="store_true", help="run the tuning grid instead")
-    k.add_argument("--tuning-seeds", nargs="+", type=int, help="override the tuning seeds")
+    k.add_argument("--tuning-seeds", nargs="+", type=nonneg_int, help="override the tuning seeds")
     k.add_argument(
         "--tuning-rule",
         choices=KART_TUNING_RULES,
@@ -439,10 +514,12 @@ def _add_train_rl(sub: Any) -> None:
     )
     t.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo"])
     t.add_argument("--preset", help="agent preset name or .toml path (default: the algo's)")
-    t.add_argument("--timesteps", type=int, help="override the preset's training timesteps")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument(
+        "--timesteps", type=positive_int, help="override the preset's training timesteps"
+    )
+    t.add_argument("--seed", type=nonneg_int, default=0)
     t.add_argument("--out", help="policy file (.pt); metadata goes beside it as .json")
-    t.add_argument("--threads", type=int, default=1, help="torch threads")
+    t.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train_rl)
 
@@ -462,11 +539,13 @@ def _add_compare(sub: Any) -> None:
         "--agents", nargs="+", help="agent presets or paths (default: the env suite's agents)"
     )
     c.add_argument("--out", default="runs/compare", help="output folder")
-    c.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
+    c.add_argument(
+        "--workers", type=positive_int, default=2, help="parallel workers (one torch thread)"
+    )
     c.add_argument("--backend", default="local", choices=["local", "ray"])
     c.add_argument("--address", help="Ray cluster address (default: start a local instance)")
-    c.add_argument("--steps", type=int, help="override the preset's steps per episode")
-    c.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds")
+    c.add_argument("--steps", type=positive_int, help="override the preset's steps per episode")
+    c.add_argument("--seeds", nargs="+", type=nonneg_int, help="override the preset's seeds")
     c.add_argument("--no-figures", action="store_true", help="skip the figures")
     c.set_defaults(func=_compare)
 
@@ -481,9 +560,11 @@ def _add_collect_data(sub: Any) -> None:
         ),
     )
     d.add_argument("--out", default="data", help="folder for vehicle_train.npz, *_validation.npz")
-    d.add_argument("--mu", nargs="+", type=float, help="friction levels (default 0.4 ... 1.0)")
-    d.add_argument("--duration", type=float, default=120.0, help="seconds per manoeuvre")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument(
+        "--mu", nargs="+", type=positive_float, help="friction levels (default 0.4 ... 1.0)"
+    )
+    d.add_argument("--duration", type=positive_float, default=120.0, help="seconds per manoeuvre")
+    d.add_argument("--seed", type=nonneg_int, default=0)
     d.add_argument(
         "--highspeed",
         choices=["aware", "blind"],
@@ -507,7 +588,9 @@ def _add_train_model(sub: Any) -> None:
     )
     m.add_argument("--data", default="data", help="folder written by collect-data")
     m.add_argument("--out", default="runs/vehicle_model", help="output folder")
-    m.add_argument("--history", nargs="+", type=int, default=[1, 2, 4, 8], help="values of h")
+    m.add_argument(
+        "--history", nargs="+", type=positive_int, default=[1, 2, 4, 8], help="values of h"
+    )
     m.add_argument(
         "--friction",
         action="store_true",
@@ -520,9 +603,11 @@ def _add_train_model(sub: Any) -> None:
 
 def _add_model_training_flags(parser: Any, ship_help: str) -> None:
     """The flags ``train-model`` and ``dagger`` share: epochs, seed, threads, ship."""
-    parser.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--epochs", type=positive_int, default=200, help="upper bound (early stopping)"
+    )
+    parser.add_argument("--seed", type=nonneg_int, default=0)
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads")
     parser.add_argument("--ship", action="store_true", help=ship_help)
 
 
@@ -539,12 +624,16 @@ def _add_dagger(sub: Any) -> None:
     )
     g.add_argument("--data", default="data", help="folder written by collect-data")
     g.add_argument("--out", default="runs/dagger", help="output folder")
-    g.add_argument("--history", type=int, default=2, help="h of the model")
-    g.add_argument("--rounds", type=int, default=4, help="aggregation rounds at most")
-    g.add_argument("--runs-per-round", type=int, default=4, help="closed-loop runs per round")
+    g.add_argument("--history", type=positive_int, default=2, help="h of the model")
+    g.add_argument("--rounds", type=positive_int, default=4, help="aggregation rounds at most")
+    g.add_argument(
+        "--runs-per-round", type=positive_int, default=4, help="closed-loop runs per round"
+    )
     g.add_argument("--agents", nargs="+", default=["smppi", "mppi"], help="MPC agent presets")
-    g.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
-    g.add_argument("--steps", type=int, default=1100, help="control steps per run")
+    g.add_argument(
+        "--num-samples", type=positive_int, default=2000, help="K of the MPC in the runs"
+    )
+    g.add_argument("--steps", type=positive_int, default=1100, help="control steps per run")
     g.add_argument(
         "--mu-range", nargs=2, type=float, default=[0.55, 1.0], help="per-corner friction range"
     )
@@ -573,9 +662,11 @@ def _add_model_errors(sub: Any) -> None:
     e.add_argument("--data", default="data", help="folder written by collect-data")
     e.add_argument("--out", default="runs/model_errors", help="output folder")
     e.add_argument("--agents", nargs="+", default=["smppi", "mppi"], help="MPC agent presets")
-    e.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
-    e.add_argument("--steps", type=int, default=1100, help="control steps per run")
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--num-samples", type=positive_int, default=2000, help="K of the MPC in the runs"
+    )
+    e.add_argument("--steps", type=positive_int, default=1100, help="control steps per run")
+    e.add_argument("--seed", type=nonneg_int, default=0)
     e.add_argument(
         "--min-grip", type=float, default=0.8, help="near-limit rows: |v_x r| / (mu g) at least"
     )
@@ -583,7 +674,7 @@ def _add_model_errors(sub: Any) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
     )
     sub = parser.add_subparsers(dest="command", required=True)
@@ -599,12 +690,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Exit status: 0 done; 1 episodes (or a training run) failed, the outputs describe what
+    finished; 2 bad input, nothing ran (a bad argument or preset, ``--out`` in use by another
+    run or holding another run's episodes); 130 interrupted."""
+    from smppi_gym.runner.outputs import EpisodesFailed, locked
+
+    parser = build_parser()
     try:
-        return int(args.func(args))
+        args = parser.parse_args(argv)
+        _check_args(parser, args)
+    except SystemExit as stop:  # a bad argument (2, one line) or --help (0)
+        return stop.code if isinstance(stop.code, int) else 2
+    out = getattr(args, "out", None)
+    try:
+        with locked(out) if out is not None else nullcontext():  # one run per --out
+            return int(args.func(args))
     except (ValueError, TypeError) as err:  # bad input: the message names the file and the key
         print(f"smppi-gym: error: {err}", file=sys.stderr)
         return 2
+    except EpisodesFailed as err:
+        print(f"smppi-gym: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         # Runner episodes are on disk as each finishes (one file each): a rerun resumes.
         kept = f"; finished episodes are kept in {args.out}" if args.command in RESUMABLE else ""

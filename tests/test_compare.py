@@ -8,6 +8,7 @@ import pytest
 from smppi_gym.compare import make_specs, run_comparison
 from smppi_gym.metrics import plan_change
 from smppi_gym.presets import load_env_preset
+from smppi_gym.runner.outputs import OutputConflict
 
 HERE = Path(__file__).resolve().parent
 
@@ -98,9 +99,13 @@ def test_resumed_run_skips_finished_episodes_and_reruns_changed_ones(tiny):
     third = run_comparison(env, agents[:1], out, workers=1, progress=False, figures=False)
     assert (third.ran, third.skipped) == (2, 2)
     np.testing.assert_array_equal(np.load(out / "actions.npz")["mppi_s__s0__o1/actions"], before)
-    (tmp / "env.toml").write_text(ENV.format(steps=20))  # a changed preset reruns everything
+    mppi = tmp / "mppi_s.toml"  # a changed agent preset reruns its episodes
+    mppi.write_text(mppi.read_text().replace("num_samples = 32", "num_samples = 24"))
     fourth = run_comparison(env, agents[:1], out, workers=1, progress=False, figures=False)
     assert (fourth.ran, fourth.skipped) == (4, 0)
+    (tmp / "env.toml").write_text(ENV.format(steps=20))  # other steps: another run, refused
+    with pytest.raises(OutputConflict, match="steps 30 there, 20 here"):
+        run_comparison(env, agents[:1], out, workers=1, progress=False, figures=False)
 
 
 @pytest.mark.parametrize("mode", ["raise", "exit"])

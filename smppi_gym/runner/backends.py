@@ -30,13 +30,15 @@ from typing import Any
 
 import numpy as np
 
+from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import (
     EpisodeResult,
-    finished_episode,
     load_episode,
     run_spec,
     save_episode,
+    stored_episode,
 )
+from smppi_gym.runner.outputs import OutputConflict, locked, make_folder
 from smppi_gym.runner.specs import EpisodeSpec
 
 BACKENDS = ("local", "ray")
@@ -267,6 +269,13 @@ def check_backend(backend: str, address: str | None) -> None:
         raise ValueError("--address needs --backend ray")
 
 
+def check_execution(backend: str, address: str | None, workers: int) -> None:
+    """:func:`check_backend`, and ``workers`` must be an integer >= 1 (``ValueError``)."""
+    check_backend(backend, address)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers!r}")
+
+
 @dataclass(frozen=True)
 class Execution:
     """Where a study's episodes run, as one value for functions that pass it on to
@@ -279,12 +288,10 @@ class Execution:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        check_backend(self.backend, self.address)
-        if self.workers < 1:
-            raise ValueError(f"workers must be at least 1, got {self.workers}")
+        check_execution(self.backend, self.address, self.workers)
 
     def run(
-        self, specs: Sequence[EpisodeSpec], folder: Path
+        self, specs: Sequence[EpisodeSpec], folder: Path, *, check: bool = True
     ) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
         """:func:`run_episodes` with these settings."""
         return run_episodes(
@@ -294,6 +301,7 @@ class Execution:
             workers=self.workers,
             address=self.address,
             progress=self.progress,
+            check=check,
         )
 
 
@@ -305,17 +313,58 @@ def run_episodes(
     workers: int = 2,
     address: str | None = None,
     progress: bool = True,
+    check: bool = True,
+    source: str = "env preset",
 ) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
     """Run the specs not yet finished in ``folder`` (each episode saved there as it finishes,
     so a rerun skips it) on ``backend``. Returns the finished episodes in spec order, the
-    failures (``episode_id``, ``error``) and how many episodes this call ran."""
-    check_backend(backend, address)
-    folder.mkdir(parents=True, exist_ok=True)
+    failures (``episode_id``, ``error``) and how many episodes this call ran.
+
+    ``check`` first checks the specs (:func:`~smppi_gym.runner.checks.check_specs`, errors
+    naming ``source``), which also records the files each agent reads; pass ``check=False``
+    only with specs that came out of ``check_specs``. Then, holding ``folder``'s lock
+    (:func:`~smppi_gym.runner.outputs.locked`), each stored episode is kept if it answers the
+    same request with the same inputs, rerun (its file removed first, the reasons printed)
+    if an input changed, and if it answers another request (other steps, seeds' options,
+    kwargs or updates: another run's result) nothing runs: :class:`OutputConflict` names the
+    folder and the difference."""
+    check_execution(backend, address, workers)
+    if check:
+        specs = check_specs(specs, source)
+    with locked(folder):
+        return _resume_and_run(specs, folder, backend, workers, address, progress)
+
+
+def _resume_and_run(
+    specs: Sequence[EpisodeSpec],
+    folder: Path,
+    backend: str,
+    workers: int,
+    address: str | None,
+    progress: bool,
+) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
+    """:func:`run_episodes` once the specs are checked and the folder is locked."""
+    make_folder(folder)
     episodes: dict[str, EpisodeResult] = {}
+    stale: dict[str, tuple[str, ...]] = {}
+    conflicts: dict[str, tuple[str, ...]] = {}
     for spec in specs:
-        ep = finished_episode(folder, spec)
-        if ep is not None:
-            episodes[spec.episode_id] = ep
+        stored = stored_episode(folder, spec)
+        if stored.episode is not None:
+            episodes[spec.episode_id] = stored.episode
+        elif stored.conflict:
+            conflicts[spec.episode_id] = stored.conflict
+        elif stored.stale:
+            stale[spec.episode_id] = stored.stale
+    if conflicts:
+        first, why = next(iter(conflicts.items()))
+        raise OutputConflict(
+            f"--out: {folder} holds {len(conflicts)} episode(s) of another run, which this one "
+            f"would overwrite ({first}: {'; '.join(why)}); use another --out, or delete {folder} "
+            "to replace them"
+        )
+    for episode_id in stale:
+        (folder / f"{episode_id}.npz").unlink(missing_ok=True)
     todo = [s for s in specs if s.episode_id not in episodes]
     failures: list[dict[str, str]] = []
     start = time.perf_counter()
@@ -343,6 +392,12 @@ def run_episodes(
 
     if progress and len(todo) < len(specs):
         print(f"skipping {len(specs) - len(todo)} finished episode(s) found in {folder}")
+    if progress and stale:
+        listed = "; ".join(f"{k} ({', '.join(v)})" for k, v in stale.items())
+        print(
+            f"rerunning {len(stale)} episode(s) in {folder} whose stored result is out of "
+            f"date: {listed}"
+        )
     if todo:
         if backend == "ray":
             run_ray(todo, workers, done, failed, address)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -14,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from smppi_gym.metrics import plan_change, smoothness_summary
-from smppi_gym.runner.specs import EpisodeSpec, agent_table
+from smppi_gym.runner.outputs import write_atomic
+from smppi_gym.runner.specs import EpisodeSpec, agent_table, input_changes, request_changes
 from smppi_gym.suites import find_suite
 
 EPISODE_FORMAT = "smppi_gym.compare-episode/2"
@@ -160,13 +160,7 @@ def save_episode(folder: Path, episode: EpisodeResult) -> Path:
         arrays["states"] = np.asarray(episode.states, dtype=np.float64)
     buf = io.BytesIO()
     np.savez(buf, **arrays)  # type: ignore[arg-type]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, lambda f: f.write(buf.getvalue()), fsync=True)
 
 
 def load_episode(path: Path) -> EpisodeResult:
@@ -193,13 +187,32 @@ def load_episode(path: Path) -> EpisodeResult:
     return episode
 
 
-def finished_episode(folder: Path, spec: EpisodeSpec) -> EpisodeResult | None:
-    """The stored episode for ``spec`` if it exists, is readable and was made from this spec."""
+@dataclass(frozen=True)
+class Stored:
+    """What ``folder`` holds for a spec (:func:`stored_episode`): ``episode`` when it is still
+    valid; otherwise ``stale`` (why it reruns: an input changed, the file is unreadable) or
+    ``conflict`` (it answers another request: another run's result), both empty when there is
+    no file."""
+
+    episode: EpisodeResult | None = None
+    stale: tuple[str, ...] = ()
+    conflict: tuple[str, ...] = ()
+
+
+def stored_episode(folder: Path, spec: EpisodeSpec) -> Stored:
+    """Whether ``folder/<episode_id>.npz`` is a valid result for ``spec``: the same request
+    (:data:`~smppi_gym.runner.specs.REQUEST_FIELDS`) and the same inputs (the resolved agent
+    table's hash, the sha256 of every file the agent reads, the package version)."""
     path = folder / f"{spec.episode_id}.npz"
     if not path.is_file():
-        return None
+        return Stored()
     try:
         episode = load_episode(path)
     except ValueError:
-        return None
-    return episode if asdict(episode.spec) == asdict(spec) else None
+        return Stored(stale=("unreadable file",))
+    if asdict(episode.spec) == asdict(spec):
+        return Stored(episode=episode)
+    conflict = request_changes(episode.spec, spec)
+    if conflict:
+        return Stored(conflict=tuple(conflict))
+    return Stored(stale=tuple(input_changes(episode.spec, spec)) or ("spec changed",))

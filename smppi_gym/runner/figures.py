@@ -11,6 +11,7 @@ import numpy as np
 
 from smppi_gym.metrics import amplitude_spectrum
 from smppi_gym.runner.episodes import EpisodeResult
+from smppi_gym.runner.outputs import save_figure
 from smppi_gym.suites import find_suite
 
 
@@ -24,10 +25,9 @@ def _pyplot() -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
+    """``fig`` as ``path``, written atomically (a killed or failed run leaves no partial PNG)."""
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    _pyplot().close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 class _Legend:

@@ -4,8 +4,8 @@ markdown table (with the env suite's extra columns) and the action arrays."""
 from __future__ import annotations
 
 import csv
+import io
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from smppi_gym.runner.episodes import EpisodeResult
+from smppi_gym.runner.outputs import write_atomic, write_text
 from smppi_gym.suites import find_suite
 
 
@@ -163,29 +164,22 @@ def nonfinite_warnings(episodes: Sequence[EpisodeResult]) -> list[str]:
 
 
 def write_csv(path: Path, episodes: Sequence[EpisodeResult]) -> None:
+    """One :func:`episode_row` per episode, written atomically."""
     rows = [episode_row(ep) for ep in episodes]
     fields = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
-
-
-def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(path, text.getvalue())
 
 
 def write_actions(path: Path, episodes: Sequence[EpisodeResult]) -> None:
-    """``<episode_id>/actions`` (N, m), ``/costs`` (N,), ``/act_seconds`` (N,) per episode."""
+    """``<episode_id>/actions`` (N, m), ``/costs`` (N,), ``/act_seconds`` (N,) per episode,
+    written atomically."""
     arrays: dict[str, np.ndarray] = {}
     for ep in episodes:
         key = ep.spec.episode_id
         for name in ("actions", "costs", "act_seconds"):
             arrays[f"{key}/{name}"] = np.asarray(getattr(ep, name))
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
-    os.replace(tmp, path)
+    write_atomic(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]

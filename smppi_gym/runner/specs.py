@@ -5,9 +5,11 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from numbers import Integral
 from typing import Any
 
+from smppi_gym import __version__
 from smppi_gym.presets import EnvPreset, load_agent_preset, merge_env_kwargs, merge_tables
 
 
@@ -15,9 +17,16 @@ from smppi_gym.presets import EnvPreset, load_agent_preset, merge_env_kwargs, me
 class EpisodeSpec:
     """One episode: which agent on which seeded env. ``table_updates`` are merged over the
     resolved agent table (sub-tables key by key: a study's model choice and controller-config
-    overrides); ``fingerprint`` hashes the resulting table so that a rerun after a preset change
-    recomputes the episode instead of skipping it. ``stop_on_done=False`` runs the full step
-    budget whatever the env says (cost curves that compare)."""
+    overrides). ``stop_on_done=False`` runs the full step budget whatever the env says (cost
+    curves that compare).
+
+    The fields fall in two groups (see :func:`request_changes`, :func:`input_changes`): the
+    *request* (:data:`REQUEST_FIELDS`: which preset, env, kwargs, seed, reset option, steps,
+    updates) says what a run asks for; the *inputs* (:data:`INPUT_FIELDS`) say what the answer
+    depends on beyond that: ``fingerprint`` hashes the resolved table (after ``extends`` and
+    the updates), ``inputs`` maps every file the agent reads when it is built (weights, policy
+    and metadata files; absolute path) to its sha256 (filled in by
+    :func:`smppi_gym.runner.checks.check_specs`), ``version`` is the package's version."""
 
     episode_id: str
     agent: str
@@ -32,6 +41,50 @@ class EpisodeSpec:
     fingerprint: str
     table_updates: dict[str, Any] = field(default_factory=dict)
     stop_on_done: bool = True
+    inputs: dict[str, str] = field(default_factory=dict)
+    version: str = ""
+
+
+REQUEST_FIELDS = (
+    "agent",
+    "agent_name",
+    "env_id",
+    "env_kwargs",
+    "seed",
+    "option_index",
+    "options",
+    "steps",
+    "table_updates",
+    "stop_on_done",
+)
+"""What a run asks of an episode: a stored episode that differs here belongs to another run."""
+INPUT_FIELDS = ("fingerprint", "label", "inputs", "version")
+"""What an episode's result depends on beyond its request: a stored episode that differs here
+is stale (an input changed) and reruns."""
+
+
+def request_changes(stored: EpisodeSpec, spec: EpisodeSpec) -> list[str]:
+    """The request fields in which ``stored`` differs from ``spec``, as ``field X there, Y
+    here`` (empty: the same request)."""
+    old, new = asdict(stored), asdict(spec)
+    return [f"{k} {old[k]!r} there, {new[k]!r} here" for k in REQUEST_FIELDS if old[k] != new[k]]
+
+
+def input_changes(stored: EpisodeSpec, spec: EpisodeSpec) -> list[str]:
+    """What changed between the inputs of ``stored`` and ``spec``, one phrase each (empty:
+    the stored episode is still valid for ``spec``)."""
+    out = []
+    if (stored.fingerprint, stored.label) != (spec.fingerprint, spec.label):
+        out.append(f"agent preset {spec.agent} changed")
+    for path in sorted(set(stored.inputs) | set(spec.inputs)):
+        old, new = stored.inputs.get(path), spec.inputs.get(path)
+        if old != new:
+            what = "changed" if old and new else ("is read now" if new else "is no longer read")
+            out.append(f"file {path} {what}")
+    if stored.version != spec.version:
+        made = f"smppi-gym {stored.version}" if stored.version else "an older smppi-gym"
+        out.append(f"made by {made}, this is {spec.version}")
+    return out
 
 
 def safe_name(name: str) -> str:
@@ -48,6 +101,28 @@ def agent_table(spec: EpisodeSpec) -> dict[str, Any]:
 def fingerprint(table: Mapping[str, Any]) -> str:
     """A short hash of a resolved agent table."""
     return hashlib.sha256(json.dumps(table, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def check_steps(steps: int | None, name: str = "steps") -> None:
+    """``ValueError`` naming ``name`` unless ``steps`` is None or a positive integer."""
+    if steps is not None and (
+        isinstance(steps, bool) or not isinstance(steps, Integral) or steps < 1
+    ):
+        raise ValueError(f"{name} must be a positive integer, got {steps!r}")
+
+
+def check_seeds(seeds: Sequence[int] | None, name: str = "seeds") -> None:
+    """``ValueError`` naming ``name`` unless ``seeds`` is None or distinct integers >= 0 (a
+    repeated seed would run the same episode twice and count it twice; empty keeps the
+    preset's)."""
+    if seeds is None:
+        return
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, Integral) or s < 0]
+    if bad:
+        raise ValueError(f"{name} must be integers >= 0, got {bad[0]!r}")
+    repeated = sorted({s for s in seeds if list(seeds).count(s) > 1})
+    if repeated:
+        raise ValueError(f"{name} must be distinct, got {repeated[0]} more than once")
 
 
 def make_specs(
@@ -67,7 +142,11 @@ def make_specs(
     normalisation); a key both set differently raises ``ValueError`` (see
     :func:`smppi_gym.presets.merge_env_kwargs`). ``table_updates[agent]`` go into that agent's
     specs; ``tag`` is appended to the agent's part of every episode id (to tell apart runs of
-    one agent with different updates)."""
+    one agent with different updates). ``steps`` must be a positive integer and ``seeds``
+    distinct non-negative integers (``ValueError`` naming them otherwise; ``None`` keeps the
+    preset's)."""
+    check_steps(steps)
+    check_seeds(seeds)
     specs = []
     names_seen: set[str] = set()
     for agent in agents:
@@ -96,10 +175,11 @@ def make_specs(
                         seed=int(seed),
                         option_index=i,
                         options=dict(opt),
-                        steps=int(steps or preset.steps),
+                        steps=int(preset.steps if steps is None else steps),
                         fingerprint=fingerprint(table),
                         table_updates=updates,
                         stop_on_done=stop_on_done,
+                        version=__version__,
                     )
                 )
     return specs
