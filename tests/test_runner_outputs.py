@@ -171,12 +171,60 @@ def test_a_rerun_without_figures_removes_the_figures_of_the_earlier_run(setup):
     assert not (tmp / "out" / "costs.png").exists() and (tmp / "out" / "episodes.csv").is_file()
 
 
+@pytest.mark.filterwarnings("ignore:No artists with labels")  # no required method in the figure
+def test_a_pendulum_study_whose_every_episode_fails_exits_1_and_removes_its_outputs(setup, capsys):
+    tmp, _, _ = setup
+    flaky = tmp / "flaky.toml"
+    flaky.write_text(FLAKY.format(bad_seed=1))
+    argv = ["pendulum-study", "--quick", "--methods", str(flaky), "--steps", "20", "--workers"]
+    argv += ["1", "--no-progress", "--out", str(tmp / "study")]
+    assert main(argv) == 0
+    outputs = ["episodes.csv", "costs.npz", "table.md", "pendulum_costs_online_mlp.png"]
+    assert all((tmp / "study" / name).is_file() for name in outputs)
+    flaky.write_text(FLAKY.format(bad_seed=0))
+    capsys.readouterr()
+    assert main(argv) == 1  # episodes failed: not bad input
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("smppi-gym: 7 study episode(s) failed: flaky__online_mlp__s0__o0")
+    assert not [name for name in outputs if (tmp / "study" / name).exists()]
+
+
+def test_a_kart_study_whose_every_episode_fails_removes_its_outputs(setup):
+    from smppi_gym.presets import load_env_preset
+    from smppi_gym.runner.outputs import EpisodesFailed
+    from smppi_gym.runner.specs import make_specs
+    from smppi_gym.studies import kart
+
+    tmp, env, _ = setup
+    (tmp / "flaky.toml").write_text(FLAKY.format(bad_seed=0))
+    folder = tmp / "validation"
+    folder.mkdir()
+    for name in ("episodes.csv", "table.md", "kart_paths_learned.png", "notes.txt"):
+        (folder / name).write_text("an earlier run")
+    specs = make_specs(load_env_preset(env), [str(tmp / "flaky.toml")])
+    with pytest.raises(EpisodesFailed, match="every study episode failed: flaky__s0__o0"):
+        kart._run(specs, folder / "episodes", 1, "local", False, kart.OUTPUTS)
+    assert sorted(p.name for p in folder.iterdir() if p.is_file()) == ["notes.txt"]
+
+
+def test_study_sizes_are_checked_before_anything_runs():
+    from smppi_gym.studies import kart
+
+    for size, message in [
+        (kart.StudySize(steps=0), "steps must be a positive integer, got 0"),
+        (kart.StudySize(tuning_steps=-5), "tuning_steps must be a positive integer, got -5"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            kart.study_preset("validation", size, tuning="tuning" in message)
+    with pytest.raises(ValueError, match="seeds must be distinct"):
+        kart.study_preset("validation", kart.StudySize(), [1, 1])
+
+
 # --- one run at a time per folder; temporary files ---
 
 
-def test_a_second_run_into_a_folder_in_use_exits_2_naming_it(setup, capsys):
-    tmp, env, agent = setup
-    out = tmp / "out"
+def hold_lock(out: Path) -> subprocess.Popen[str]:
+    """A process holding ``out``'s lock until killed (returns once it holds it)."""
     holder = subprocess.Popen(
         [
             sys.executable,
@@ -189,8 +237,37 @@ def test_a_second_run_into_a_folder_in_use_exits_2_naming_it(setup, capsys):
         text=True,
         env=dict(os.environ, PYTHONPATH=str(ROOT)),
     )
+    assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    return holder
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["pendulum-study", "--quick", "--steps", "20"],
+        ["kart-study", "--quick"],
+        ["collect-data", "--duration", "1"],
+        ["train-rl", "--timesteps", "10"],
+    ],
+)
+def test_every_command_refuses_an_out_in_use(tmp_path, capsys, argv):
+    out = tmp_path / ("policy.pt" if argv[0] == "train-rl" else "out")
+    holder = hold_lock(out)
     try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        assert main([*argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--out {out}: in use by another smppi-gym run" in err[0]
+        assert not out.exists()
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_second_run_into_a_folder_in_use_exits_2_naming_it(setup, capsys):
+    tmp, env, agent = setup
+    out = tmp / "out"
+    holder = hold_lock(out)
+    try:
         assert main(cli(tmp, env, [agent], "--workers", "1", "--no-figures")) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"--out {out}" in err[0] and "in use by another" in err[0]
@@ -200,6 +277,7 @@ def test_a_second_run_into_a_folder_in_use_exits_2_naming_it(setup, capsys):
         holder.kill()
         holder.wait()
     assert main(cli(tmp, env, [agent], "--workers", "1", "--no-figures")) == 0  # released
+    assert not [p.name for p in tmp.iterdir() if p.name.endswith(".lock")]  # removed when let go
 
 
 def test_temporary_files_are_unique_and_removed_on_failure_and_after_a_kill(tmp_path):

@@ -291,9 +291,10 @@ class Execution:
         check_execution(self.backend, self.address, self.workers)
 
     def run(
-        self, specs: Sequence[EpisodeSpec], folder: Path, *, check: bool = True
+        self, specs: Sequence[EpisodeSpec], folder: Path, *, source: str = "env preset"
     ) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
-        """:func:`run_episodes` with these settings."""
+        """:func:`run_episodes` with these settings (the specs checked first, errors naming
+        ``source``)."""
         return run_episodes(
             specs,
             folder,
@@ -301,7 +302,7 @@ class Execution:
             workers=self.workers,
             address=self.address,
             progress=self.progress,
-            check=check,
+            source=source,
         )
 
 

@@ -85,9 +85,7 @@ def locked(target: str | Path, flag: str = "--out") -> Iterator[Path]:
     time writes there. Re-entrant within a process. Raises :class:`FolderInUse` (naming
     ``flag`` and ``target``) at once when another run holds it, ``ValueError`` naming ``flag``
     when the lock file cannot be created. Taking a folder's lock removes the temporary files a
-    killed run left in it."""
-    import fcntl
-
+    killed run left in it; letting it go removes the lock file."""
     target = Path(target)
     lock = lock_path(target)
     if lock in _held:
@@ -99,22 +97,7 @@ def locked(target: str | Path, flag: str = "--out") -> Iterator[Path]:
             fd, depth = _held[lock]
             _held[lock] = (fd, depth - 1)
         return
-    try:
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as err:
-        raise ValueError(
-            f"{flag} {target}: cannot write in {lock.parent} ({err.strerror or err})"
-        ) from err
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
-        os.close(fd)
-        raise FolderInUse(
-            f"{flag} {target}: in use by another smppi-gym run (pid {holder}); wait for it to "
-            f"finish or choose another {flag}"
-        ) from None
+    fd = _acquire(lock, target, flag)
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -124,7 +107,46 @@ def locked(target: str | Path, flag: str = "--out") -> Iterator[Path]:
         yield target
     finally:
         _held.pop(lock, None)
+        lock.unlink(missing_ok=True)  # while still held: see _acquire
         os.close(fd)  # closing the descriptor releases the lock
+
+
+def _acquire(lock: Path, target: Path, flag: str) -> int:
+    """Open and ``flock`` the lock file; its descriptor. The holder removes the file before it
+    lets go, so a lock taken on a file that is no longer (or not yet again) at ``lock`` is
+    retried on the file now there."""
+    import fcntl
+
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(
+            f"{flag} {target}: cannot write in {lock.parent} ({err.strerror or err})"
+        ) from err
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:
+            raise ValueError(
+                f"{flag} {target}: cannot write in {lock.parent} ({err.strerror or err})"
+            ) from err
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise FolderInUse(
+                f"{flag} {target}: in use by another smppi-gym run (pid {holder}); wait for it "
+                f"to finish or choose another {flag}"
+            ) from None
+        mine = os.fstat(fd)
+        try:
+            there = os.stat(lock)
+        except FileNotFoundError:
+            there = None
+        if there is not None and (there.st_dev, there.st_ino) == (mine.st_dev, mine.st_ino):
+            return fd
+        os.close(fd)
 
 
 def remove_stale_temporaries(folder: Path) -> list[Path]:

@@ -14,10 +14,10 @@ from the reported ones), ranked by the score declared in :func:`tuning_score` or
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 import math
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,7 +29,8 @@ from smppi_gym.envs.kart.vehicle import VehicleParams
 from smppi_gym.presets import EnvPreset, agent_kind, load_agent_preset, load_env_preset
 from smppi_gym.runner.backends import run_episodes
 from smppi_gym.runner.episodes import EpisodeResult
-from smppi_gym.runner.specs import EpisodeSpec
+from smppi_gym.runner.outputs import EpisodesFailed, make_folder, remove_outputs, write_text
+from smppi_gym.runner.specs import EpisodeSpec, check_seeds, check_steps
 from smppi_gym.runner.specs import make_specs as runner_specs
 from smppi_gym.studies.kart_report import gif_end_s, gif_pair, markdown_table, write_figures
 from smppi_gym.suites.kart import corner_extremes
@@ -49,6 +50,10 @@ METHODS = MPC_METHODS + BASELINES
 MODELS = ("learned", "oracle")
 STUDY_PRESETS = {"validation": "kart_study", "appendix": "kart_study_appendix"}
 TUNING_PRESET = "kart_tuning"
+OUTPUTS = ("episodes.csv", "table.md", "kart_*.png", "kart_mppi_smppi.gif")
+"""What :func:`run_study` writes in ``OUT/<scenario>/`` (names and glob patterns)."""
+TUNING_OUTPUTS = ("tuning.csv", "tuning*.json")
+"""What :func:`tune` writes there."""
 V_REF = {"validation": 40.0 / 3.6, "appendix": 60.0 / 3.6}
 """The reference speed (m/s) of each scenario: the cost's v_ref, the MPC's initial action and
 prior mean, and the reference driver's v_max."""
@@ -133,8 +138,12 @@ def study_preset(
         raise ValueError(f"laps must be a positive integer, got {size.laps}")
     if not (math.isfinite(size.track_margin) and size.track_margin >= 0.0):
         raise ValueError(f"track_margin must be a distance >= 0 m, got {size.track_margin}")
+    check_steps(size.steps)
+    check_steps(size.tuning_steps, "tuning_steps")
+    check_seeds(seeds)
     preset = load_env_preset(TUNING_PRESET if tuning else STUDY_PRESETS[scenario])
-    steps = int((size.tuning_steps if tuning else size.steps) or preset.steps)
+    chosen_steps = size.tuning_steps if tuning else size.steps
+    steps = int(preset.steps if chosen_steps is None else chosen_steps)
     kwargs = dict(preset.kwargs, max_episode_steps=steps)
     if not tuning:
         kwargs["n_laps"] = size.laps
@@ -332,27 +341,36 @@ def choose_point(points: Mapping[int, Sequence[Mapping[str, Any]]], rule: str = 
 
 
 def _run(
-    specs: Sequence[EpisodeSpec], folder: Path, workers: int, backend: str, progress: bool
+    specs: Sequence[EpisodeSpec],
+    folder: Path,
+    workers: int,
+    backend: str,
+    progress: bool,
+    outputs: Sequence[str] = (),
 ) -> tuple[list[EpisodeResult], list[dict[str, str]]]:
-    """Run (or resume from ``folder``) the specs; ``ValueError`` only if every one failed."""
+    """Check the specs, then run (or resume from ``folder``) them;
+    :class:`~smppi_gym.runner.outputs.EpisodesFailed` only if every one failed, after removing
+    the ``outputs`` (file names or glob patterns in ``folder``'s parent) an earlier run wrote
+    (they would describe another run)."""
     episodes, failures, _ = run_episodes(
         specs, folder, workers=workers, backend=backend, progress=progress
     )
     if failures and not episodes:
+        for pattern in outputs:
+            remove_outputs(folder.parent, [p.name for p in folder.parent.glob(pattern)])
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
-        raise ValueError(f"every study episode failed: {listed}")
+        raise EpisodesFailed(f"every study episode failed: {listed}")
     return episodes, failures
 
 
 def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
-    """``rows`` (dicts with the same keys) as CSV, written through a temporary file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
+    """``rows`` (dicts with the same keys) as CSV, written atomically."""
+    make_folder(path.parent)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(rows[0].keys()))
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(path, text.getvalue())
 
 
 def tune(
@@ -389,7 +407,9 @@ def tune(
         point_of.update({s.episode_id: k for s in batch})
         specs += batch
     folder = out / scenario
-    episodes, failures = _run(specs, folder / "tuning_episodes", workers, backend, progress)
+    episodes, failures = _run(
+        specs, folder / "tuning_episodes", workers, backend, progress, TUNING_OUTPUTS
+    )
     rows = [{"grid": point_of[ep.spec.episode_id], **episode_row(ep)} for ep in episodes]
     write_csv(folder / "tuning.csv", rows)
     chosen: dict[str, Any] = {}
@@ -421,7 +441,7 @@ def tune(
         "chosen": chosen,
         "failures": failures,
     }
-    (folder / tuning_file(rule)).write_text(json.dumps(result, indent=2, default=float) + "\n")
+    write_text(folder / tuning_file(rule), json.dumps(result, indent=2, default=float) + "\n")
     return result
 
 
@@ -471,7 +491,7 @@ def run_study(
     preset = study_preset(scenario, size, seeds)
     specs = make_specs(preset, methods, models, scenario, size, overrides)
     folder = out / scenario
-    episodes, failures = _run(specs, folder / "episodes", workers, backend, progress)
+    episodes, failures = _run(specs, folder / "episodes", workers, backend, progress, OUTPUTS)
     rows = [episode_row(ep) for ep in episodes]
     write_csv(folder / "episodes.csv", rows)
     title = (
@@ -487,7 +507,7 @@ def run_study(
             + "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
             + "\n"
         )
-    (folder / "table.md").write_text(table)
+    write_text(folder / "table.md", table)
     figures = write_figures(episodes, folder, scenario)
     pair = gif_pair(episodes, "learned") or gif_pair(episodes, "oracle")
     if gif and pair:

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,8 +24,16 @@ import numpy as np
 
 from smppi_gym.presets import EnvPreset
 from smppi_gym.runner.backends import Execution
-from smppi_gym.runner.checks import check_specs
 from smppi_gym.runner.episodes import EpisodeResult
+from smppi_gym.runner.outputs import (
+    EpisodesFailed,
+    locked,
+    make_folder,
+    remove_outputs,
+    save_figure,
+    write_atomic,
+    write_text,
+)
 from smppi_gym.runner.specs import EpisodeSpec
 from smppi_gym.runner.specs import make_specs as runner_specs
 from smppi_gym.suites.pendulum import success_step
@@ -33,6 +41,10 @@ from smppi_gym.suites.pendulum import success_step
 REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
 EXTRA_METHODS = ("smppi_no_omega", "smppi_offset", "smppi_last_action")
 ITERATION_STEPS = 20
+
+STUDY_FILES = ("episodes.csv", "costs.npz", "table.md")
+FIGURES = "pendulum_costs_*.png"
+"""The study's outputs in its folder (:func:`run_study`)."""
 
 BEYOND_PAPER = ("smppi_explore",)
 """Variants beyond the paper, each in its own row (the paper's rows stay as it defines them)."""
@@ -120,24 +132,24 @@ def run_specs(
 ) -> list[StudyEpisode]:
     """Check the specs (:func:`~smppi_gym.runner.checks.check_specs`, errors naming ``source``,
     the env preset's file, or the agent preset's), then run (or resume from ``folder``) them on
-    the comparison runner with ``execution``'s backend; ``ValueError`` naming the failed
-    episodes if any failed."""
-    check_specs(specs, source)
-    episodes, failures, _ = execution.run(specs, folder)
+    the comparison runner with ``execution``'s backend;
+    :class:`~smppi_gym.runner.outputs.EpisodesFailed` naming the failed episodes if any
+    failed."""
+    episodes, failures, _ = execution.run(specs, folder, source=source)
     if failures:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
-        raise ValueError(f"{len(failures)} study episode(s) failed: {listed}")
+        raise EpisodesFailed(f"{len(failures)} study episode(s) failed: {listed}")
     return [(study_row(ep), ep.costs, ep.actions[:, 0]) for ep in episodes]
 
 
 def write_csv(path: Path, results: Sequence[StudyRow]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(asdict(results[0]).keys()))
-        writer.writeheader()
-        for r in results:
-            writer.writerow(asdict(r))
-    os.replace(tmp, path)
+    """One row per study episode, written atomically."""
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(asdict(results[0]).keys()))
+    writer.writeheader()
+    for r in results:
+        writer.writerow(asdict(r))
+    write_text(path, text.getvalue())
 
 
 def markdown_table(results: Sequence[StudyRow], model: str) -> str:
@@ -243,8 +255,7 @@ def plot_costs(
         "(clamped at 0.01)"
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def load_study(out_dir: Path) -> list[StudyEpisode]:
@@ -287,7 +298,7 @@ def write_outputs(out: Sequence[StudyEpisode], out_dir: Path) -> None:
                 out_dir / f"pendulum_costs_{model}_smppi_variants.png",
                 ("smppi", *variants),
             )
-    (out_dir / "table.md").write_text("\n".join(md))
+    write_text(out_dir / "table.md", "\n".join(md))
 
 
 def _per_iteration(costs: np.ndarray) -> np.ndarray:
@@ -307,16 +318,30 @@ def run_study(
     overrides: dict[str, dict[str, float]] | None = None,
 ) -> list[StudyRow]:
     """Run the study (on ``execution``, default 2 local workers) and write ``episodes.csv``,
-    ``costs.npz``, ``table.md`` and the figure(s)."""
+    ``costs.npz``, ``table.md`` and the figure(s), holding ``out_dir``'s lock. When episodes
+    fail, the outputs an earlier run wrote there are removed (they would describe another
+    run) and :class:`~smppi_gym.runner.outputs.EpisodesFailed` is raised."""
     specs = make_specs(preset, methods, models, seeds or preset.seeds, steps, overrides)
-    out = run_specs(specs, out_dir / "episodes", execution or Execution(), source=preset.origin)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results = [r for r, _, _ in out]
-    write_csv(out_dir / "episodes.csv", results)
-    arrays: dict[str, np.ndarray] = {}
-    for r, costs, actions in out:
-        key = f"{r.model}/{r.method}/seed{r.seed}/v{r.theta_dot0:+.0f}"
-        arrays[f"{key}/costs"], arrays[f"{key}/actions"] = costs, actions
-    np.savez_compressed(out_dir / "costs.npz", **arrays)  # type: ignore[arg-type]
-    write_outputs(out, out_dir)
+    with locked(out_dir):
+        try:
+            out = run_specs(
+                specs, out_dir / "episodes", execution or Execution(), source=preset.origin
+            )
+        except EpisodesFailed:
+            remove_outputs(out_dir, [*STUDY_FILES, *(p.name for p in out_dir.glob(FIGURES))])
+            raise
+        make_folder(out_dir)
+        results = [r for r, _, _ in out]
+        write_csv(out_dir / "episodes.csv", results)
+        arrays: dict[str, np.ndarray] = {}
+        for r, costs, actions in out:
+            key = f"{r.model}/{r.method}/seed{r.seed}/v{r.theta_dot0:+.0f}"
+            arrays[f"{key}/costs"], arrays[f"{key}/actions"] = costs, actions
+        write_atomic(
+            out_dir / "costs.npz",
+            lambda f: np.savez_compressed(f, **arrays),  # type: ignore[arg-type]
+        )
+        for old in out_dir.glob(FIGURES):  # a model or variant this run has not: not its figure
+            old.unlink()
+        write_outputs(out, out_dir)
     return results

@@ -35,6 +35,7 @@ import numpy as np
 
 from smppi_gym.runner.backends import Execution
 from smppi_gym.runner.episodes import EpisodeResult, load_episode
+from smppi_gym.runner.outputs import save_figure, write_text
 from smppi_gym.runner.specs import EpisodeSpec, agent_table, fingerprint
 from smppi_gym.studies.pendulum import run_specs, study_row
 from smppi_gym.suites.pendulum import SUCCESS_COST, success_step
@@ -190,7 +191,7 @@ def write_failures(
     ]
     if note:
         md += ["", note]
-    (out_dir / "failures.md").write_text("\n".join(md) + "\n")
+    write_text(out_dir / "failures.md", "\n".join(md) + "\n")
 
 
 def _run_group(ep: EpisodeResult) -> str:
@@ -264,5 +265,4 @@ def plot_fail_vs_success(
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)

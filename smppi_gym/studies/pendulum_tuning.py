@@ -36,6 +36,7 @@ import numpy as np
 
 from smppi_gym.presets import EnvPreset, load_agent_preset
 from smppi_gym.runner.backends import Execution
+from smppi_gym.runner.outputs import write_text
 from smppi_gym.studies.pendulum import StudyRow, make_specs, run_specs, write_csv
 
 PROTOCOL = "pendulum-tuning/2"
@@ -197,7 +198,7 @@ def tune(
             for m, s in chosen.items()
         },
     }
-    (out_dir / "tuning.json").write_text(json.dumps(doc, indent=2))
+    write_text(out_dir / "tuning.json", json.dumps(doc, indent=2))
     return {m: json.loads(s.overrides) for m, s in chosen.items()}
 
 
@@ -223,8 +224,8 @@ def write_grid(out_dir: Path, scores: Sequence[GridScore]) -> None:
         {"method": s.method, "point": json.loads(s.point), **_numbers(s)} | {"rank": i}
         for i, s in _ranks(ranked)
     ]
-    (out_dir / "tuning_grid.json").write_text(json.dumps(doc, indent=2))
-    (out_dir / "tuning_grid.md").write_text(grid_markdown(doc))
+    write_text(out_dir / "tuning_grid.json", json.dumps(doc, indent=2))
+    write_text(out_dir / "tuning_grid.md", grid_markdown(doc))
 
 
 def grid_markdown(doc: Sequence[dict[str, Any]]) -> str:

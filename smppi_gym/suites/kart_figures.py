@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from smppi_gym.runner.outputs import save_figure
+
 CORNERS = tuple(range(1, 7))
 """The circuit's six corners, C1..C6."""
 
@@ -59,9 +61,7 @@ def plot_trajectory_figure(episodes: Sequence[Any], out: Path) -> Path:
         f"{spec0.env_id}: seed {first[0]}, option {first[1]} (× = last position)", fontsize=10
     )
     path = out / "kart_trajectories.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def plot_corner_times(
@@ -97,6 +97,4 @@ def plot_corner_times(
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     path = out / name
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from smppi_gym.runner.outputs import save_figure, write_atomic
+
 RESET_JUMP_M = 10.0
 """A step moving the car further than this is an off-track reset (back to the start)."""
 
@@ -105,9 +107,7 @@ def plot_speed_paths(episodes: Sequence[Any], path: Path, title: str) -> Path:
         ax.set_visible(False)
     fig.colorbar(lines, ax=axes, label="speed (km/h)", shrink=0.6)
     fig.suptitle(f"{title} (grey: road friction, red x: left the track)", fontsize=11)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def corner_window(episode: Any, corner: int, pad_s: float = 2.0) -> tuple[float, float] | None:
@@ -145,9 +145,7 @@ def plot_commands(episodes: Sequence[Any], path: Path, title: str, corner: int =
     axes[0, 1].set_title(f"zoom: {what}", fontsize=10)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(title, fontsize=11)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def replay(
@@ -250,12 +248,15 @@ def write_side_by_side_gif(
         for i, tile in enumerate(tiles):
             canvas.paste(tile, (i * width, 0))
         out.append(canvas.quantize(colors=64))
-    out[0].save(
+    return write_atomic(
         path,
-        save_all=True,
-        append_images=out[1:],
-        duration=round(1000 * frame_every * dt),
-        loop=0,
-        optimize=True,
+        lambda f: out[0].save(
+            f,
+            format="GIF",
+            save_all=True,
+            append_images=out[1:],
+            duration=round(1000 * frame_every * dt),
+            loop=0,
+            optimize=True,
+        ),
     )
-    return path
