@@ -393,7 +393,7 @@ def _resume_and_run(
 
     if progress and len(todo) < len(specs):
         print(f"skipping {len(specs) - len(todo)} finished episode(s) found in {folder}")
-    if progress and stale:
+    if stale:  # printed even without progress: the folder's results are being replaced
         listed = "; ".join(f"{k} ({', '.join(v)})" for k, v in stale.items())
         print(
             f"rerunning {len(stale)} episode(s) in {folder} whose stored result is out of "
