@@ -11,7 +11,7 @@ import warnings
 from collections.abc import Sequence
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 TRAIN_RL_ENV_PRESET = "pendulum_swingup"
 RESUMABLE = ("compare", "pendulum-study", "kart-study")
@@ -25,7 +25,7 @@ FILE_OUT = ("train-rl",)
 class _Parser(argparse.ArgumentParser):
     """Bad arguments: one line naming the flag and what it accepts, exit status 2."""
 
-    def error(self, message: str) -> Any:
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
