@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -19,6 +20,27 @@ KART_TUNING_RULES = ("lap-time", "smooth")
 """``kart-study --tuning-rule`` (the keys of ``studies.kart.TUNING_RULES``; named here so the
 parser is built without importing the study)."""
 QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
+BACKEND_HELP = "where episodes run: local worker processes, or ray (Ray tasks)"
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` gives each option's default, except where there is none (``None``, a flag's
+    ``False``) or the help text names it already."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.default is None or action.default is False or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
+@functools.cache
+def shipped(kind: str) -> str:
+    """The shipped presets of ``kind`` (``"envs"``, ``"agents"``) for help texts, read from the
+    preset folders when the parser is built."""
+    from smppi_gym.presets import preset_names
+
+    return "shipped: " + ", ".join(preset_names(kind))
 
 
 def _pendulum_study(args: argparse.Namespace) -> int:
@@ -327,17 +349,32 @@ def _add_pendulum_study(sub: Any) -> None:
         help="the paper's pendulum study (section IV): methods x initial velocities, online model",
         description="Run every method on every initial velocity with an online-learned model.",
     )
-    p.add_argument("--env-preset", default="pendulum_swingup", help="env preset name or .toml path")
-    p.add_argument("--methods", nargs="+", help="agent preset names or .toml paths")
     p.add_argument(
-        "--models", nargs="+", default=["online_mlp"], choices=["online_mlp", "analytic"]
+        "--env-preset",
+        default="pendulum_swingup",
+        help=f"env preset name or .toml path ({shipped('envs')})",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        help="agent preset names or .toml paths (default: the paper's five methods, "
+        "smppi_no_omega, smppi_offset, smppi_last_action and smppi_explore; with --quick the "
+        f"paper's five; {shipped('agents')})",
+    )
+    p.add_argument(
+        "--models",
+        nargs="+",
+        default=["online_mlp"],
+        choices=["online_mlp", "analytic"],
+        help="what the MPC plans through: the MLP learned online (the paper's) or the "
+        "pendulum's own equations",
     )
     p.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds")
     p.add_argument("--steps", type=int, help="override the preset's steps per episode")
     p.add_argument(
         "--workers", type=int, default=2, help="worker processes (one torch thread each)"
     )
-    p.add_argument("--backend", default="local", choices=["local", "ray"])
+    p.add_argument("--backend", default="local", choices=["local", "ray"], help=BACKEND_HELP)
     p.add_argument("--address", help="an existing Ray cluster (with --backend ray)")
     p.add_argument("--no-progress", action="store_true", help="no line per finished episode")
     p.add_argument("--out", default="runs/pendulum_study", help="output folder")
@@ -377,8 +414,18 @@ def _add_kart_study(sub: Any) -> None:
             "See docs/kart_study.md."
         ),
     )
-    k.add_argument("--scenario", default="validation", choices=["validation", "appendix"])
-    k.add_argument("--methods", nargs="+", help="agent presets (default: all eight)")
+    k.add_argument(
+        "--scenario",
+        default="validation",
+        choices=["validation", "appendix"],
+        help="the paper's friction scenario",
+    )
+    k.add_argument(
+        "--methods",
+        nargs="+",
+        help=f"agent presets or .toml paths (default: the six MPC methods, sac and "
+        f"reference_driver; {shipped('agents')})",
+    )
     k.add_argument(
         "--models",
         nargs="+",
@@ -389,7 +436,7 @@ def _add_kart_study(sub: Any) -> None:
     k.add_argument("--laps", type=int, help="laps per episode (default 5)")
     k.add_argument("--steps", type=int, help="override the steps per episode (default 6000)")
     k.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
-    k.add_argument("--backend", default="local", choices=["local", "ray"])
+    k.add_argument("--backend", default="local", choices=["local", "ray"], help=BACKEND_HELP)
     k.add_argument(
         "--track-margin",
         type=float,
@@ -410,7 +457,9 @@ def _add_kart_study(sub: Any) -> None:
     )
     k.add_argument("--out", default="runs/kart_study", help="output folder")
     k.add_argument(
-        "--quick", action="store_true", help="smoke run: 1 seed, 150 steps, K = 64, T = 10"
+        "--quick",
+        action="store_true",
+        help="smoke run: 1 seed, 150 steps (15 s: too short for a lap), K = 64, T = 10",
     )
     k.add_argument("--tune", action="store_true", help="run the tuning grid instead")
     k.add_argument("--tuning-seeds", nargs="+", type=int, help="override the tuning seeds")
@@ -437,10 +486,13 @@ def _add_train_rl(sub: Any) -> None:
     t.add_argument(
         "--env", help=f"env id (default: the env of the env preset {TRAIN_RL_ENV_PRESET!r})"
     )
-    t.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo"])
-    t.add_argument("--preset", help="agent preset name or .toml path (default: the algo's)")
+    t.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo"], help="SB3 algorithm")
+    t.add_argument(
+        "--preset",
+        help=f"agent preset name or .toml path (default: the algo's; {shipped('agents')})",
+    )
     t.add_argument("--timesteps", type=int, help="override the preset's training timesteps")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=0, help="seed of the training run")
     t.add_argument("--out", help="policy file (.pt); metadata goes beside it as .json")
     t.add_argument("--threads", type=int, default=1, help="torch threads")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -457,13 +509,19 @@ def _add_compare(sub: Any) -> None:
             "episodes are kept in OUT/episodes/ and skipped when the command is rerun."
         ),
     )
-    c.add_argument("--env-preset", default="pendulum_compare", help="env preset or .toml path")
     c.add_argument(
-        "--agents", nargs="+", help="agent presets or paths (default: the env suite's agents)"
+        "--env-preset",
+        default="pendulum_compare",
+        help=f"env preset or .toml path ({shipped('envs')})",
+    )
+    c.add_argument(
+        "--agents",
+        nargs="+",
+        help=f"agent presets or paths (default: the env suite's agents; {shipped('agents')})",
     )
     c.add_argument("--out", default="runs/compare", help="output folder")
     c.add_argument("--workers", type=int, default=2, help="parallel workers (one torch thread)")
-    c.add_argument("--backend", default="local", choices=["local", "ray"])
+    c.add_argument("--backend", default="local", choices=["local", "ray"], help=BACKEND_HELP)
     c.add_argument("--address", help="Ray cluster address (default: start a local instance)")
     c.add_argument("--steps", type=int, help="override the preset's steps per episode")
     c.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds")
@@ -483,7 +541,7 @@ def _add_collect_data(sub: Any) -> None:
     d.add_argument("--out", default="data", help="folder for vehicle_train.npz, *_validation.npz")
     d.add_argument("--mu", nargs="+", type=float, help="friction levels (default 0.4 ... 1.0)")
     d.add_argument("--duration", type=float, default=120.0, help="seconds per manoeuvre")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="seed of the manoeuvres")
     d.add_argument(
         "--highspeed",
         choices=["aware", "blind"],
@@ -521,7 +579,7 @@ def _add_train_model(sub: Any) -> None:
 def _add_model_training_flags(parser: Any, ship_help: str) -> None:
     """The flags ``train-model`` and ``dagger`` share: epochs, seed, threads, ship."""
     parser.add_argument("--epochs", type=int, default=200, help="upper bound (early stopping)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the training")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--ship", action="store_true", help=ship_help)
 
@@ -542,7 +600,12 @@ def _add_dagger(sub: Any) -> None:
     g.add_argument("--history", type=int, default=2, help="h of the model")
     g.add_argument("--rounds", type=int, default=4, help="aggregation rounds at most")
     g.add_argument("--runs-per-round", type=int, default=4, help="closed-loop runs per round")
-    g.add_argument("--agents", nargs="+", default=["smppi", "mppi"], help="MPC agent presets")
+    g.add_argument(
+        "--agents",
+        nargs="+",
+        default=["smppi", "mppi"],
+        help=f"MPC agent presets ({shipped('agents')})",
+    )
     g.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
     g.add_argument("--steps", type=int, default=1100, help="control steps per run")
     g.add_argument(
@@ -572,10 +635,15 @@ def _add_model_errors(sub: Any) -> None:
     e.add_argument("--model", nargs="+", required=True, help="NAME=PATH of each weights file")
     e.add_argument("--data", default="data", help="folder written by collect-data")
     e.add_argument("--out", default="runs/model_errors", help="output folder")
-    e.add_argument("--agents", nargs="+", default=["smppi", "mppi"], help="MPC agent presets")
+    e.add_argument(
+        "--agents",
+        nargs="+",
+        default=["smppi", "mppi"],
+        help=f"MPC agent presets ({shipped('agents')})",
+    )
     e.add_argument("--num-samples", type=int, default=2000, help="K of the MPC in the runs")
     e.add_argument("--steps", type=int, default=1100, help="control steps per run")
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=int, default=0, help="seed of the MPC's sampler")
     e.add_argument(
         "--min-grip", type=float, default=0.8, help="near-limit rows: |v_x r| / (mu g) at least"
     )
@@ -584,7 +652,9 @@ def _add_model_errors(sub: Any) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="smppi-gym", description="MPPI, smoothing baselines and SMPPI on gymnasium envs."
+        prog="smppi-gym",
+        description="MPPI, smoothing baselines and SMPPI on gymnasium envs.",
+        formatter_class=HelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_pendulum_study(sub)
@@ -595,6 +665,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_model(sub)
     _add_dagger(sub)
     _add_model_errors(sub)
+    for command in sub.choices.values():  # add_parser does not pass the formatter on
+        command.formatter_class = HelpFormatter
     return parser
 
 

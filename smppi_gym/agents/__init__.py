@@ -1,6 +1,6 @@
 """Agents behind one protocol: MPC (MPPI, baselines, SMPPI) and stable-baselines3 policies."""
 
-from smppi_gym.agents.base import Agent, check_observation
+from smppi_gym.agents.base import Agent, EnvInterface, check_observation
 from smppi_gym.agents.factory import (
     agent_env_kwargs,
     make_agent,
@@ -12,6 +12,7 @@ from smppi_gym.agents.sb3 import SB3Agent
 
 __all__ = [
     "Agent",
+    "EnvInterface",
     "MPCAgent",
     "SB3Agent",
     "agent_env_kwargs",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -26,17 +27,46 @@ class Agent(Protocol):
         ...
 
 
-def check_observation(obs: Any, shape: tuple[int, ...], agent: str) -> np.ndarray:
-    """``obs`` as a float64 array of ``shape``, or ValueError naming the expected shape (and,
-    since a wrong shape usually means an env built without the agent preset's interface kwargs,
-    how to build the env the agent acts in)."""
+@dataclass(frozen=True)
+class EnvInterface:
+    """The env an agent from a preset acts in, named by its observation errors.
+
+    Attributes:
+        env_id: the env's id.
+        preset: the agent preset's name or path (``None``: not built from a preset by name).
+        observation: the env's observation mode the agent needs (``None``: the env has none).
+    """
+
+    env_id: str
+    preset: str | None
+    observation: str | None
+
+    def describe(self) -> str:
+        """Which env to build, as a sentence part: the mode, then the call that builds it."""
+        mode = f" with observation={self.observation!r}" if self.observation else ""
+        preset = repr(self.preset) if self.preset is not None else "PRESET"
+        return (
+            f"it acts in {self.env_id}{mode}: build that env with gym.make({self.env_id!r}, "
+            f"**smppi_gym.agents.agent_env_kwargs({self.env_id!r}, {preset}))"
+        )
+
+
+def check_observation(
+    obs: Any, shape: tuple[int, ...], agent: str, interface: EnvInterface | None = None
+) -> np.ndarray:
+    """``obs`` as a float64 array of ``shape``, or ValueError naming the expected shape and,
+    since a wrong shape usually means an env built without the agent preset's interface kwargs
+    (e.g. its observation mode), the env to build (``interface``, where known). Nothing is
+    changed before the check, so an agent's state is untouched by the error."""
     arr = np.asarray(obs, dtype=np.float64)
     if arr.shape != shape:
-        raise ValueError(
-            f"{agent}: observation must have shape {shape}, got {arr.shape}; an agent from a "
-            "preset acts in the env built with smppi_gym.agents.agent_env_kwargs(env_id, "
-            "preset, env_kwargs) (its preset's env_kwargs, e.g. an RL policy's observation mode)"
+        how = (
+            interface.describe()
+            if interface is not None
+            else "an agent from a preset acts in the env built with "
+            "smppi_gym.agents.agent_env_kwargs(env_id, preset, env_kwargs)"
         )
+        raise ValueError(f"{agent}: observation must have shape {shape}, got {arr.shape}; {how}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(
             f"{agent}: observation of shape {shape} must be finite, got {arr.tolist()}"

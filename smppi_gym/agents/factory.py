@@ -4,13 +4,14 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from smppi_gym.agents.base import Agent
+from smppi_gym.agents.base import Agent, EnvInterface
 from smppi_gym.agents.mpc import MPCAgent
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, config_from_dict
 from smppi_gym.control.controllers import MPPI, SMPPI
@@ -29,6 +30,7 @@ def make_mpc_agent(
     dtype: torch.dtype = torch.float32,
     env_kwargs: dict[str, Any] | None = None,
     action_space: gym.Space[Any] | None = None,
+    interface: EnvInterface | None = None,
 ) -> MPCAgent:
     """An :class:`MPCAgent` for ``env_id`` from a resolved agent table: the table's
     ``controller`` (MPPI or SMPPI, configured by its ``config``) on the parts that the env's
@@ -37,7 +39,8 @@ def make_mpc_agent(
     ``overrides`` replace controller config fields (used by tuning grids and quick runs).
 
     Config values are checked by name (types, ranges, one entry per action dimension); with the
-    env's ``action_space`` (a ``Box``) the finite action bounds must also lie inside it."""
+    env's ``action_space`` (a ``Box``) the finite action bounds must also lie inside it.
+    ``interface``: the env the agent acts in, named when an observation does not fit."""
     from smppi_gym.suites import MPCRequest, get_suite
 
     suite = get_suite(env_id)
@@ -60,6 +63,7 @@ def make_mpc_agent(
         learner=parts.learner,
         name=name,
         one_torch_thread=parts.blocked_rollout,
+        interface=interface,
     )
 
 
@@ -118,6 +122,7 @@ def build_mpc_agent(request: AgentRequest) -> Agent:
         name=request.name,
         env_kwargs=request.env_kwargs,
         action_space=request.spaces[1] if request.spaces is not None else None,
+        interface=request.interface,
     )
 
 
@@ -160,7 +165,27 @@ def build_sb3_agent(request: AgentRequest) -> Agent:
         action_space=spaces[1],
         name=request.name,
         env_kwargs=request.env_kwargs,
+        interface=request.interface,
     )
+
+
+def observation_mode(env_id: str, env_kwargs: dict[str, Any]) -> str | None:
+    """The observation mode of the env ``gym.make(env_id, **env_kwargs)`` builds: its
+    ``observation`` kwarg, else the registered or constructor default; ``None`` for an env
+    without one (or not registered)."""
+    if "observation" in env_kwargs:
+        return str(env_kwargs["observation"])
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error:
+        return None
+    if "observation" in spec.kwargs:
+        return str(spec.kwargs["observation"])
+    creator = spec.entry_point
+    if isinstance(creator, str):
+        creator = gym.envs.registration.load_env_creator(creator)
+    param = inspect.signature(creator).parameters.get("observation")
+    return None if param is None or param.default is param.empty else str(param.default)
 
 
 def make_agent_from_table(
@@ -170,15 +195,20 @@ def make_agent_from_table(
     name: str = "agent",
     env_kwargs: dict[str, Any] | None = None,
     spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None,
+    preset: str | None = None,
 ) -> Agent:
     """An agent of any kind from a resolved preset table (see :func:`make_agent`), built by its
     kind's builder in :data:`smppi_gym.presets.AGENT_KINDS`. ``spaces`` are the
-    ``(observation_space, action_space)`` of the env the agent acts in, where already built."""
+    ``(observation_space, action_space)`` of the env the agent acts in, where already built;
+    ``preset``, the preset's name or path, is named (with the observation mode of
+    ``env_kwargs``) when the agent is given an observation of another shape."""
     from smppi_gym.presets import AGENT_KINDS, agent_kind
 
     module, _, func = AGENT_KINDS[agent_kind(table, name)].builder.partition(":")
     builder = getattr(importlib.import_module(module), func)
-    request = AgentRequest(env_id, table, name, dict(env_kwargs or {}), spaces)
+    kwargs = dict(env_kwargs or {})
+    interface = EnvInterface(env_id, preset, observation_mode(env_id, kwargs))
+    request = AgentRequest(env_id, table, name, kwargs, spaces, interface)
     agent: Agent = builder(request)
     return agent
 
@@ -199,7 +229,8 @@ def make_agent(
     ``env_kwargs`` are the env's; the preset's own ``env_kwargs`` (its interface, e.g. an RL
     policy's observation mode) are merged in by :func:`smppi_gym.presets.merge_env_kwargs`,
     which raises ``ValueError`` on a key both set differently. Build the env the agent acts in
-    with :func:`agent_env_kwargs`."""
+    with :func:`agent_env_kwargs`: an observation of another shape raises ``ValueError`` on the
+    first ``act``, naming the observation mode the agent needs and that call."""
     from smppi_gym.presets import load_agent_preset, merge_env_kwargs
 
     preset_name, table = load_agent_preset(name_or_path, env_id)
@@ -207,7 +238,7 @@ def make_agent(
     merged = merge_env_kwargs(
         env_kwargs or {}, table.get("env_kwargs", {}), agent=label, source="env_kwargs"
     )
-    return make_agent_from_table(env_id, table, name=label, env_kwargs=merged)
+    return make_agent_from_table(env_id, table, name=label, env_kwargs=merged, preset=name_or_path)
 
 
 def agent_env_kwargs(

@@ -8,7 +8,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from smppi_gym.agents.base import check_observation
+from smppi_gym.agents.base import EnvInterface, check_observation
 from smppi_gym.control.controllers import MPPI, SMPPI, Diagnostics
 from smppi_gym.parallel import one_torch_thread
 
@@ -48,7 +48,8 @@ class MPCAgent:
     within the episode (``info["off_track"]``, the kart put back at the start) resets the plan
     and the task's history. ``one_torch_thread``: the controller's rollout splits its samples
     over torch's threads itself, so each command runs under
-    :func:`~smppi_gym.parallel.one_torch_thread`.
+    :func:`~smppi_gym.parallel.one_torch_thread`. ``interface``: the env the agent acts in,
+    named when an observation does not fit the task.
     """
 
     def __init__(
@@ -59,12 +60,14 @@ class MPCAgent:
         learner: OnlineLearner | None = None,
         name: str = "mpc",
         one_torch_thread: bool = False,
+        interface: EnvInterface | None = None,
     ) -> None:
         self.controller = controller
         self.task = task
         self.learner = learner
         self.name = name
         self.one_torch_thread = one_torch_thread
+        self.interface = interface
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
@@ -83,7 +86,7 @@ class MPCAgent:
         the env has just put the car back at the start, the plan made for the old place, the
         task's history and the pending transition (which would span the jump) are dropped
         first; the sampling generator runs on (no reseeding)."""
-        arr = check_observation(obs, self.task.observation_shape, self.name)
+        arr = check_observation(obs, self.task.observation_shape, self.name, self.interface)
         if info is not None and info.get("off_track", False):
             self.controller.reset(None)
             self.task.reset()

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from smppi_gym.agents.base import check_observation
+from smppi_gym.agents.base import EnvInterface, check_observation
 from smppi_gym.envs.kart.env import TrackGeometry
 from smppi_gym.envs.kart.track import Course, FrictionProfile, friction_profile
 from smppi_gym.envs.kart.vehicle import VehicleParams
@@ -97,6 +97,7 @@ class ReferenceDriver:
         )
         self.preview, self.speed_preview = preview, speed_preview
         self.name = "reference_driver" if friction_aware else "reference_driver_blind"
+        self.interface: EnvInterface | None = None  # named when an observation does not fit
         plan_friction = (
             self.friction
             if friction_aware
@@ -156,7 +157,7 @@ class ReferenceDriver:
 
     def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
         """``[steering-wheel angle (rad), desired speed (m/s)]`` for a ``paper`` observation."""
-        v_x, _, r, x, y, psi = check_observation(obs, (6,), self.name)
+        v_x, _, r, x, y, psi = check_observation(obs, (6,), self.name, self.interface)
         if info is not None and info.get("off_track"):
             self._s_hint = None
         if info is not None and "s" in info:

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from smppi_gym.agents.base import check_observation
+from smppi_gym.agents.base import EnvInterface, check_observation
 from smppi_gym.weight_files import check_finite_tensors, read_json_object, verify_sha256
 
 METADATA_FORMAT = "smppi_gym.sb3-policy/1"
@@ -176,6 +176,7 @@ class SB3Agent:
             the same seeded episodes, so the policy must not add noise of its own).
         name: the agent's name in records.
         metadata: the training metadata (env id, algo, timesteps, evaluation score...).
+        interface: the env the agent acts in, named when an observation does not fit.
     """
 
     def __init__(
@@ -186,8 +187,10 @@ class SB3Agent:
         deterministic: bool = True,
         name: str = "sb3",
         metadata: dict[str, Any] | None = None,
+        interface: EnvInterface | None = None,
     ) -> None:
         self.policy = policy
+        self.interface = interface
         self.policy.set_training_mode(False)
         self.name = name
         self.deterministic = deterministic
@@ -234,6 +237,7 @@ class SB3Agent:
         device: str = "cpu",
         env_kwargs: Mapping[str, Any] | None = None,
         trusted: bool = False,
+        interface: EnvInterface | None = None,
     ) -> SB3Agent:
         """Load a policy file (or a full SB3 model zip) and its metadata JSON.
 
@@ -254,6 +258,7 @@ class SB3Agent:
         ``env_kwargs`` (the training env's) with another value raises ``ValueError``. A bad
         metadata file (not UTF-8, not a JSON object, a key of the wrong type, ``algo`` and
         ``policy_class`` that disagree) raises ``ValueError`` naming the JSON file and the key.
+        ``interface``: the env the agent acts in, named when an observation does not fit.
         """
         path = resolve_policy_path(path)
         if not path.is_file():
@@ -296,6 +301,7 @@ class SB3Agent:
             env_action_space=env_box,
             name=name or path.stem,
             metadata=meta | {"path": str(path)},
+            interface=interface,
         )
 
     @property
@@ -309,7 +315,7 @@ class SB3Agent:
         """Nothing to clear: the policy is feed-forward and deterministic."""
 
     def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
-        arr = check_observation(obs, self.observation_shape, self.name)
+        arr = check_observation(obs, self.observation_shape, self.name, self.interface)
         action, _ = self.policy.predict(
             arr.astype(self._obs_dtype), deterministic=self.deterministic
         )

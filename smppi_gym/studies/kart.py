@@ -109,10 +109,13 @@ class StudySize:
     track_margin: float = 0.0
     weights: str | None = None
     compile_oracle: bool = False
+    smoke: bool = False
+    """A smoke run (``--quick``): the table says so; its numbers are no result."""
 
 
-QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60)
-"""``--quick``: a smoke run (15 s of driving, K = 64, T = 10), for tests."""
+QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60, smoke=True)
+"""``--quick``: a smoke run (15 s of driving, K = 64, T = 10), for tests: every agent runs and
+every output is written, but no lap can finish (one takes at least 91.4 s at 40 km/h)."""
 
 
 def is_mpc(method: str) -> bool:
@@ -449,6 +452,29 @@ class StudyResult:
     failures: list[dict[str, str]]
 
 
+def _driving_s(steps: int) -> float:
+    return round(steps * VehicleParams().control_dt, 6)
+
+
+def study_title(scenario: str, size: StudySize, preset: EnvPreset, *, tuned: bool) -> str:
+    """The table's title: what was run (friction, laps asked for, steps and their driving
+    time, K and T where ``size`` sets them, seeds, tuned or preset settings, the options beyond
+    the paper); a smoke run says so first."""
+    planner = "".join(
+        f", {key} = {value}"
+        for key, value in (("K", size.num_samples), ("T", size.horizon))
+        if value is not None
+    )
+    return (
+        ("Smoke run (--quick, not a result): " if size.smoke else "")
+        + f"KartTrack {scenario} friction, {size.laps} laps requested, {preset.steps} steps "
+        f"({_driving_s(preset.steps):g} s){planner}, seeds {list(preset.seeds)}"
+        + (" (tuned)" if tuned else " (preset settings)")
+        + (f", MPC cost track margin {size.track_margin:g} m" if size.track_margin else "")
+        + (f", learned model {size.weights}" if size.weights else "")
+    )
+
+
 def run_study(
     out: Path,
     *,
@@ -474,13 +500,13 @@ def run_study(
     episodes, failures = _run(specs, folder / "episodes", workers, backend, progress)
     rows = [episode_row(ep) for ep in episodes]
     write_csv(folder / "episodes.csv", rows)
-    title = (
-        f"KartTrack {scenario} friction, {size.laps} laps, {preset.steps} steps, seeds "
-        f"{list(preset.seeds)}{' (tuned)' if overrides else ' (preset settings)'}"
-        + (f", MPC cost track margin {size.track_margin:g} m" if size.track_margin else "")
-        + (f", learned model {size.weights}" if size.weights else "")
-    )
-    table = markdown_table(rows, title)
+    table = markdown_table(rows, study_title(scenario, size, preset, tuned=bool(overrides)))
+    if size.smoke:
+        table += (
+            f"\nA smoke run checks that every agent runs and every output is written: "
+            f"{_driving_s(preset.steps):g} s of driving cannot finish a lap (at least 91.4 s "
+            "at 40 km/h), so laps are 0 and the lap-time cells N/A.\n"
+        )
     if failures:
         table += (
             "\nFailed episodes (left out): "

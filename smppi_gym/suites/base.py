@@ -20,20 +20,23 @@ if TYPE_CHECKING:
     import gymnasium as gym
     import torch
 
+    from smppi_gym.agents.base import EnvInterface
     from smppi_gym.agents.mpc import MPCTask, OnlineLearner
 
 
 @dataclass(frozen=True)
 class AgentRequest:
     """What an agent builder of :data:`smppi_gym.presets.AGENT_KINDS` gets: the env id, the
-    resolved table, the agent's name, the kwargs of the env it acts in and, where the caller
-    already built that env, its ``(observation_space, action_space)``."""
+    resolved table, the agent's name, the kwargs of the env it acts in, where the caller
+    already built that env its ``(observation_space, action_space)``, and that env as the
+    agent's observation errors name it."""
 
     env_id: str
     table: dict[str, Any]
     name: str
     env_kwargs: dict[str, Any]
     spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None
+    interface: EnvInterface | None = None
 
 
 @dataclass(frozen=True)

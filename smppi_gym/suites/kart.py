@@ -202,6 +202,7 @@ def build_reference_driver(request: AgentRequest) -> Any:
         **dict(table.get("kwargs", {})),
     )
     driver.name = name
+    driver.interface = request.interface
     return driver
 
 
