@@ -255,20 +255,45 @@ def test_row_reports_physical_smoothness_and_plan_change(quick_mpc_episode):
     assert row["model"] == "learned" and row["steps"] == 150
 
 
-def test_friction_draws_are_seeded_and_stay_away_from_validation():
+class ScriptedDraws:
+    """A generator stand-in for :func:`draw_friction`: each try's uniform draws are the next
+    given row ``[corners (6), base]``, so a test picks which draws the rejection must catch."""
+
+    def __init__(self, rows):
+        self.rows, self.used = [np.asarray(r, dtype=np.float64) for r in rows], 0
+
+    def uniform(self, low, high, size=None):
+        if size is not None:  # the corners open each try
+            self.used += 1
+            return self.rows[self.used - 1][:size].copy()
+        return float(self.rows[self.used - 1][-1])
+
+
+def test_a_draw_near_the_validation_friction_is_drawn_again():
     held = held_out_profiles()
     assert held.shape == (1, 7)
+    validation = held[0]
+    near = validation + 0.099 * np.array([1, -1, 1, -1, 1, -1, 1])  # max-norm 0.099 < 0.1
+    far = validation.copy()
+    far[2] += 0.15  # one value 0.15 away: max-norm 0.15 >= 0.1
+    draws = ScriptedDraws([validation, near, far])
+    corners, base = draw_friction(draws, (0.4, 1.0), (0.6, 1.0), held, 0.1)
+    assert draws.used == 3 and np.append(corners, base).tolist() == far.tolist()
+    # with no held-out profile nothing is rejected: the first draw stands
+    first = ScriptedDraws([validation])
+    assert draw_friction(first, (0.4, 1.0), (0.6, 1.0), np.zeros((0, 7)), 0.1)[1] == 0.8
+    # a range that only holds the validation profile cannot be drawn from
+    with pytest.raises(ValueError, match="widen the ranges"):
+        draw_friction(ScriptedDraws([validation] * 1000), (0.45, 0.95), (0.8, 0.8), held, 1.0)
+
+
+def test_friction_draws_are_seeded():
+    held = held_out_profiles()
     draws = [
         draw_friction(np.random.default_rng(7), (0.4, 1.0), (0.6, 1.0), held, 0.1) for _ in range(2)
     ]
     assert draws[0] == draws[1]
-    rng = np.random.default_rng(0)
-    for _ in range(300):
-        corners, base = draw_friction(rng, (0.4, 1.0), (0.6, 1.0), held, 0.1)
-        assert np.abs(held[0] - np.append(corners, base)).max() >= 0.1
-    # a range that only holds the validation profile cannot be drawn from
-    with pytest.raises(ValueError, match="widen the ranges"):
-        draw_friction(rng, (0.45, 0.95), (0.8, 0.8), held, 1.0)
+    assert draws[0] != draw_friction(np.random.default_rng(8), (0.4, 1.0), (0.6, 1.0), held, 0.1)
 
 
 def test_random_friction_wrapper_rebuilds_the_env_at_each_reset():
@@ -301,14 +326,40 @@ def test_training_wrapper_hook_and_its_errors():
         load_wrapper("smppi_gym.suites.kart_friction:Nope")
 
 
-def test_sac_preset_keeps_validation_held_out():
+def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction():
+    """The frictions the SAC preset's training env really drives on (reset after reset, as
+    `train-rl` builds it) and its selection env's: none within 0.1 (max-norm over the six corners
+    and the base) of the validation profile, and the wrapper that draws them holds it out."""
+    pytest.importorskip("stable_baselines3")
+    from smppi_gym.control.config import config_from_dict
     from smppi_gym.presets import load_agent_preset
+    from smppi_gym.rl import TrainingConfig, make_training_env
 
     _, table = load_agent_preset("sac", KART_ID)
-    assert "scenario" not in table["env_kwargs"]
-    training = table["training"]
-    assert training["wrapper"].endswith(":RandomCornerFriction")
-    assert training["eval_env_kwargs"]["scenario"] != "validation"
+    assert "scenario" not in table["env_kwargs"]  # the env preset sets the reported friction
+    cfg = config_from_dict(TrainingConfig, dict(table["training"]), source="training")
+    validation = held_out_profiles(("validation",))[0]
+
+    def distance(env):
+        f = env.unwrapped.friction
+        return float(np.abs(np.append(f.corner_mu, f.base_mu) - validation).max())
+
+    env = make_training_env(KART_ID, dict(table["env_kwargs"]), cfg, seed=0)
+    chain, inner = [], env
+    while isinstance(inner, gym.Wrapper):
+        chain.append(inner)
+        inner = inner.env
+    (wrapper,) = [w for w in chain if isinstance(w, RandomCornerFriction)]
+    assert wrapper.min_distance >= 0.1 and validation.tolist() in wrapper.held_out.tolist()
+    driven = []
+    for _ in range(20):
+        env.reset()
+        env.step(env.action_space.sample())
+        driven.append((env.unwrapped.friction, distance(env)))
+    assert len({f for f, _ in driven}) == 20  # a fresh draw at every reset
+    assert min(d for _, d in driven) >= 0.1
+    evaluation = gym.make(KART_ID, **{**table["env_kwargs"], **cfg.eval_env_kwargs})
+    assert distance(evaluation) >= 0.1
 
 
 def test_quick_study_end_to_end(tmp_path, capsys):
