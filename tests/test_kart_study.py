@@ -3,11 +3,13 @@ training friction and a --quick run end to end."""
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import smppi_gym  # noqa: F401
 from smppi_gym.cli import main
@@ -362,6 +364,26 @@ def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction():
     assert distance(evaluation) >= 0.1
 
 
+def test_the_table_title_says_what_was_run_and_a_smoke_run_says_so():
+    full = study.study_title(
+        "validation",
+        study.StudySize(),
+        study.study_preset("validation", study.StudySize()),
+        tuned=True,
+    )
+    assert full == (
+        "KartTrack validation friction, 5 laps requested, 6000 steps (600 s), seeds [0, 1, 2] "
+        "(tuned)"
+    )
+    quick = study.study_title(
+        "validation", study.QUICK, study.study_preset("validation", study.QUICK, [0]), tuned=False
+    )
+    assert quick == (
+        "Smoke run (--quick, not a result): KartTrack validation friction, 5 laps requested, "
+        "150 steps (15 s), K = 64, T = 10, seeds [0] (preset settings)"
+    )
+
+
 def test_quick_study_end_to_end(tmp_path, capsys):
     out = tmp_path / "study"
     args = ["kart-study", "--quick", "--models", "learned", "--out", str(out)]
@@ -370,6 +392,10 @@ def test_quick_study_end_to_end(tmp_path, capsys):
     folder = out / "validation"
     table = (folder / "table.md").read_text()
     assert "| MPPI | learned | 1 |" in table and "| reference driver | none | 1 |" in table
+    assert (
+        table.startswith("### Smoke run (--quick, not a result): ")
+        and "cannot finish a lap" in table
+    )
     for name in ("kart_paths_learned.png", "kart_commands_learned.png", "kart_corners_learned.png"):
         assert (folder / name).stat().st_size > 10_000
     from PIL import Image
@@ -377,6 +403,40 @@ def test_quick_study_end_to_end(tmp_path, capsys):
     gif = Image.open(folder / "kart_mppi_smppi.gif")
     assert gif.n_frames > 10
     assert "wrote" in capsys.readouterr().out
+
+
+ONE_LAP = study.StudySize(
+    laps=1, steps=1100, num_samples=64, horizon=40, track_margin=1.0, weights="vehicle_mlp_mu"
+)
+"""The cheapest study configuration found that laps: SMPPI through the friction-aware model
+with a 1 m track margin at K = 64 (the study's K is 10000), one lap of the validation friction."""
+
+
+def _one_lap_terminating(size):
+    """The SMPPI row of ``size`` (seed 0), ending at the first exit from the track."""
+    preset = study.study_preset("validation", size, [0])
+    preset = replace(preset, kwargs={**preset.kwargs, "off_track": "terminate"})
+    (spec,) = study.make_specs(preset, ["smppi"], ["learned"], "validation", size)
+    return run_spec(spec)
+
+
+@pytest.mark.slow
+def test_a_cheap_configuration_laps_and_a_controller_blind_to_its_costs_does_not(monkeypatch):
+    """SMPPI must finish the lap without leaving the track (the episode would end there); with
+    uniform sample weights (the controller ignores the costs) the same run leaves the track."""
+    from smppi_gym.control.controllers import _Sampler
+
+    lap = _one_lap_terminating(ONE_LAP)
+    assert lap.scores["laps"] == 1 and lap.scores["resets"] == 0
+    assert 91.4 < lap.scores["lap_time_mean_s"] < 110.0  # 91.4 s: the lap at the 40 km/h cap
+
+    def uniform(self, costs):
+        return torch.full_like(costs, 1.0 / costs.numel()), False
+
+    monkeypatch.setattr(_Sampler, "_weights", uniform)
+    blind = _one_lap_terminating(ONE_LAP)
+    # no lap, and the episode ended before the lap's step count: it left the track
+    assert blind.scores["laps"] == 0 and len(blind.actions) < len(lap.actions)
 
 
 def test_quick_tuning_writes_grid_and_chosen_points(tmp_path):

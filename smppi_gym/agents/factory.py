@@ -181,9 +181,11 @@ def observation_mode(env_id: str, env_kwargs: dict[str, Any]) -> str | None:
         return None
     if "observation" in spec.kwargs:
         return str(spec.kwargs["observation"])
-    creator = spec.entry_point
+    creator: Any = spec.entry_point
     if isinstance(creator, str):
         creator = gym.envs.registration.load_env_creator(creator)
+    if not callable(creator):
+        return None
     param = inspect.signature(creator).parameters.get("observation")
     return None if param is None or param.default is param.empty else str(param.default)
 
