@@ -406,10 +406,11 @@ def test_quick_study_end_to_end(tmp_path, capsys):
 
 
 ONE_LAP = study.StudySize(
-    laps=1, steps=1100, num_samples=64, horizon=40, track_margin=1.0, weights="vehicle_mlp_mu"
+    laps=1, steps=1100, num_samples=128, horizon=20, track_margin=1.0, weights="vehicle_mlp_mu"
 )
-"""The cheapest study configuration found that laps: SMPPI through the friction-aware model
-with a 1 m track margin at K = 64 (the study's K is 10000), one lap of the validation friction."""
+"""A cheap study configuration that laps: SMPPI through the friction-aware model with a 1 m
+track margin at K = 128, T = 20 (the study's: 10000, 40), one lap of the validation friction.
+K = 64 laps too (97.1 s), K = 32 leaves the track; 128 keeps a margin over that edge."""
 
 
 def _one_lap_terminating(size):

@@ -506,7 +506,8 @@ def run_study(
         table += (
             f"\nA smoke run checks that every agent runs and every output is written: "
             f"{_driving_s(preset.steps):g} s of driving cannot finish a lap (at least 91.4 s "
-            "at 40 km/h), so laps are 0 and the lap-time cells N/A.\n"
+            "at 40 km/h), so laps are 0, the lap-time cells N/A, and a corner's cells N/A "
+            "unless the car got through it in time.\n"
         )
     if failures:
         table += (
