@@ -59,7 +59,8 @@ V_REF = {"validation": 40.0 / 3.6, "appendix": 60.0 / 3.6}
 """The reference speed (m/s) of each scenario: the cost's v_ref, the MPC's initial action and
 prior mean, and the reference driver's v_max."""
 ORACLE_SAMPLES = 2000
-"""K of the oracle rows: the plant's twin is ~5x dearer per sample than the MLP (DESIGN 9)."""
+"""K of the oracle rows: the plant's twin is ~5x dearer per sample than the MLP
+(docs/kart_study.md, "Wall time")."""
 
 # The fair tuning grid, the same for every MPC method: a noise standard-deviation multiplier
 # (Sigma scales by its square; for SMPPI the derivative noise) and a temperature multiplier
@@ -115,10 +116,13 @@ class StudySize:
     track_margin: float = 0.0
     weights: str | None = None
     compile_oracle: bool = False
+    smoke: bool = False
+    """A smoke run (``--quick``): the table says so; its numbers are no result."""
 
 
-QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60)
-"""``--quick``: a smoke run (15 s of driving, K = 64, T = 10), for tests."""
+QUICK = StudySize(laps=5, steps=150, num_samples=64, horizon=10, tuning_steps=60, smoke=True)
+"""``--quick``: a smoke run (15 s of driving, K = 64, T = 10), for tests: every agent runs and
+every output is written, but no lap can finish (one takes at least 91.4 s at 40 km/h)."""
 
 
 def is_mpc(method: str) -> bool:
@@ -478,6 +482,29 @@ class StudyResult:
     failures: list[dict[str, str]]
 
 
+def _driving_s(steps: int) -> float:
+    return round(steps * VehicleParams().control_dt, 6)
+
+
+def study_title(scenario: str, size: StudySize, preset: EnvPreset, *, tuned: bool) -> str:
+    """The table's title: what was run (friction, laps asked for, steps and their driving
+    time, K and T where ``size`` sets them, seeds, tuned or preset settings, the options beyond
+    the paper); a smoke run says so first."""
+    planner = "".join(
+        f", {key} = {value}"
+        for key, value in (("K", size.num_samples), ("T", size.horizon))
+        if value is not None
+    )
+    return (
+        ("Smoke run (--quick, not a result): " if size.smoke else "")
+        + f"KartTrack {scenario} friction, {size.laps} laps requested, {preset.steps} steps "
+        f"({_driving_s(preset.steps):g} s){planner}, seeds {list(preset.seeds)}"
+        + (" (tuned)" if tuned else " (preset settings)")
+        + (f", MPC cost track margin {size.track_margin:g} m" if size.track_margin else "")
+        + (f", learned model {size.weights}" if size.weights else "")
+    )
+
+
 def run_study(
     out: Path,
     *,
@@ -507,13 +534,14 @@ def run_study(
     tuning = tuning_label(tuned) if tuned is not None or not overrides else "overrides"
     rows = [episode_row(ep, preset.name, tuning) for ep in episodes]
     write_csv(folder / "episodes.csv", rows)
-    title = (
-        f"KartTrack {scenario} friction, {size.laps} laps, {preset.steps} steps, seeds "
-        f"{list(preset.seeds)}{' (tuned)' if overrides else ' (preset settings)'}"
-        + (f", MPC cost track margin {size.track_margin:g} m" if size.track_margin else "")
-        + (f", learned model {size.weights}" if size.weights else "")
-    )
-    table = markdown_table(rows, title)
+    table = markdown_table(rows, study_title(scenario, size, preset, tuned=bool(overrides)))
+    if size.smoke:
+        table += (
+            f"\nA smoke run checks that every agent runs and every output is written: "
+            f"{_driving_s(preset.steps):g} s of driving cannot finish a lap (at least 91.4 s "
+            "at 40 km/h), so laps are 0, the lap-time cells N/A, and a corner's cells N/A "
+            "unless the car got through it in time.\n"
+        )
     if failures:
         table += (
             "\nFailed episodes (left out): "
