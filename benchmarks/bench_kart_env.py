@@ -3,8 +3,8 @@
 Run: ``PYTHONPATH=. python benchmarks/bench_kart_env.py [--seconds 2] [--repeats 3]``.
 
 Each figure is the best of ``--repeats`` timed runs of about ``--seconds`` each, after a warm-up
-(numba's compiled code is cached on disk, so the first import compiles once). Targets (issue #3,
-section 5): >= 3000 env steps/s in one process, >= 50 000 vector car-steps/s at N = 64.
+(numba's compiled code is cached on disk, so the first import compiles once). Targets: >= 3000 env
+steps/s in one process, >= 50 000 vector car-steps/s at N = 64.
 """
 
 from __future__ import annotations

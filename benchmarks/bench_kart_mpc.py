@@ -1,4 +1,4 @@
-"""One KartTrack MPC ``act`` at the paper's size, against its compute floor (issue #9, part 2).
+"""One KartTrack MPC ``act`` at the paper's size, against its compute floor.
 
 Builds the shipped ``mppi`` and ``smppi`` presets for ``smppi_gym/KartTrack-v0`` through the
 agent factory (``--models``: the learned vehicle model with its default h = 4 and its
@@ -10,7 +10,7 @@ sees the same observations, and calls are interleaved round-robin so load from o
 hits them alike; each cell is the median over the rounds.
 
 The floor is the learned network's arithmetic over K x T (the folded network the rollout runs,
-and the paper's network as written: the issue's 3.73 GFLOP at h = 2) at the sgemm rate measured
+and the paper's network as written: 3.73 GFLOP at h = 2) at the sgemm rate measured
 in the same process (a 2048^3 float32 matmul), once per round: on a shared machine whose speed
 drifts by up to 1.6x between minutes, each act is set against the rate of its own round.
 Reported: median act ms, its sampling (noise, clamp, SMPPI's integration) and rollout (model and

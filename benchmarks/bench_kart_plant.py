@@ -8,7 +8,7 @@ Prints single-car control steps per second (numba, including the Python call ove
 ``step`` call per step, and the reference), car-steps per second of ``step_batch`` at N = 64,
 and the time of one set of torch-twin rollouts (K cars, T = 40 steps, float32, CPU) for
 K in {1000, 10000}. Every figure is the median over ``--repeats`` runs, as wall time and as
-process CPU time (the fairer figure on a shared box). Targets (issue #3, section 5): >= 3000 env
+process CPU time (the fairer figure on a shared box). Targets: >= 3000 env
 steps/s in one process, >= 50 000 car-steps/s at N = 64.
 """
 

@@ -1,4 +1,4 @@
-"""Learned vehicle-model rollouts against their compute floor (issue #4, section 5).
+"""Learned vehicle-model rollouts against their compute floor.
 
 The floor is the same matrix multiplications alone (``addmm`` chain on preallocated inputs); the
 rollout adds the history shift, the pose integration and the normalisation (folded into the

@@ -5,9 +5,9 @@ The diagnostic behind docs/kart_study.md ("Why the learned-model MPC leaves the 
     python scripts/kart_lap_check.py --agent smppi --scenario validation --seed 0
     python scripts/kart_lap_check.py --agent smppi --integration unbounded --track-margin 1
 
-``--integration unbounded`` swaps in, for this process only, the first round's reading of
+``--integration unbounded`` swaps in, for this process only, an earlier reading of
 SMPPI's cumulative integration (``clamp(a_{-1} + cumsum(V) dt)``, the unclipped noise in the
-update, the plan integrated the same way), which winds up past the action bounds (issue #9);
+update, the plan integrated the same way), which winds up past the action bounds;
 it is here to compare against, not offered by the package.
 """
 
@@ -34,7 +34,7 @@ SCENARIOS = {
 
 
 class UnboundedCumulative(bounds.Cumulative):
-    """The first round's cumulative reading: clamp after the cumsum, noise not clipped."""
+    """The earlier cumulative reading: clamp after the cumsum, noise not clipped."""
 
     def samples(self, derivs, plan_u, plan_a, start):  # type: ignore[no-untyped-def]
         actions = self.box.clamp_(torch.cumsum(derivs, dim=-2).mul_(self.dt).add_(start))

@@ -77,8 +77,8 @@ TUNING_RULES: dict[str, str] = {
         "the lap-time rule's laps and resets first; among the points that tie on both, every "
         f"one whose mean lap time is within {LAP_TIME_TOLERANCE:.0%} of the fastest's counts as "
         "equally fast, and the smoothest of them wins (sum over the action dimensions of mean "
-        "|delta a| per step over the dimension's range), then the lap-time rule (declared in "
-        "session 6, after the lap-time rule's study and before this rule's)"
+        "|delta a| per step over the dimension's range), then the lap-time rule (declared after "
+        "the lap-time rule's study had run and before this rule's)"
     ),
 }
 """The ways :func:`tune` may pick a point from the same grid episodes (``--tuning-rule``):

@@ -1,5 +1,4 @@
-"""Why pendulum runs fail (issue 12, item 3): what the pendulum does, and the controller or the
-model.
+"""Why pendulum runs fail: what the pendulum does, and the controller or the model.
 
 :func:`classify` reads a run's theta and theta_dot traces (aligned with its per-step state
 costs: ``costs[t]`` is the cost of the state before step t) by this rule, first match wins:

@@ -1,4 +1,4 @@
-"""The pendulum study's tuning protocol, second edition (issue 12, item 1).
+"""The pendulum study's tuning protocol, second edition.
 
 Declared before any run:
 
