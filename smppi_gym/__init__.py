@@ -8,9 +8,12 @@ Importing the package registers its environments (idempotently):
 
 from __future__ import annotations
 
+from importlib.metadata import version
+
 import gymnasium as gym
 
-__version__ = "0.1.0"
+__version__ = version("smppi-gym")
+"""The installed distribution's version (pyproject.toml's, read from the package metadata)."""
 
 
 def register_envs() -> None:
