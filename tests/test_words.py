@@ -1,6 +1,7 @@
 """The product speaks of the product: what a user reads (README, CHANGELOG, docs/, presets,
 docstrings and comments in the package, benchmarks and scripts, test names) describes what the
-software does and what was run (command, machine, date), never how it was developed.
+software does and what was run (command, machine, date), never how it was developed, and
+names no file the user does not have.
 
 None of the words is used in a technical sense in these files today (no Ray or HTTP session):
 where one is needed, name it (e.g. "a Ray cluster") so the check stays this simple.
@@ -23,11 +24,15 @@ FORBIDDEN = re.compile(
 """Words of the development history: sittings, rounds of work and the tracker's threads. Every
 "issue" in these files meant a tracker thread ("the issue", "issue #9", "issue 12", "the
 KartTrack issue"), so the noun is out altogether; "issued" stays."""
+OUTSIDE = re.compile(r"\bDESIGN\b|\.\./shared/")
+"""Files a user does not have: the design notes the package was built from ("DESIGN.md section
+7") and tools beside the checkout."""
 
 REWORDED_SEPARATELY = frozenset(
     {
         "README.md",
         "smppi_gym/envs/kart/track.py",
+        "smppi_gym/envs/kart/vehicle.py",
     }
 )
 """Files that still hold such words and are being rewritten on their own: each is expected to
@@ -57,7 +62,7 @@ def _hits(text: str) -> list[str]:
     return [
         f"{number}: {line.strip()}"
         for number, line in enumerate(text.splitlines(), start=1)
-        if FORBIDDEN.search(line)
+        if FORBIDDEN.search(line) or OUTSIDE.search(line)
     ]
 
 
@@ -104,6 +109,8 @@ def test_no_development_words_in_test_names() -> None:
         "issue 12, item 1",
         "as the issues #3 and #4 say",
         "section 1 of the KartTrack issue",
+        "(DESIGN.md section 7)",
+        "python ../shared/tools/layering.py",
     ],
 )
 def test_pattern_catches_development_words(line: str) -> None:
@@ -117,6 +124,7 @@ def test_pattern_catches_development_words(line: str) -> None:
         "the round trip of the JSON",
         "each round of the aggregation",
         "the issued warning",
+        "the design of the cost",
     ],
 )
 def test_pattern_spares_product_words(line: str) -> None:

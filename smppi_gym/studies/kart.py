@@ -53,7 +53,7 @@ V_REF = {"validation": 40.0 / 3.6, "appendix": 60.0 / 3.6}
 """The reference speed (m/s) of each scenario: the cost's v_ref, the MPC's initial action and
 prior mean, and the reference driver's v_max."""
 ORACLE_SAMPLES = 2000
-"""K of the oracle rows: the plant's twin is ~5x dearer per sample than the MLP (DESIGN 9)."""
+"""K of the oracle rows: the plant's twin is ~5x dearer per sample than the MLP."""
 
 # The fair tuning grid, the same for every MPC method: a noise standard-deviation multiplier
 # (Sigma scales by its square; for SMPPI the derivative noise) and a temperature multiplier

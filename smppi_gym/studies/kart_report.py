@@ -12,7 +12,7 @@ import numpy as np
 
 from smppi_gym.suites.kart_figures import CORNERS
 
-# The paper's kart table (Kim et al. 2022, section V; DESIGN.md section 5). None = N/A (failed).
+# The paper's kart table (Kim et al. 2022, section V). None = N/A (failed).
 PAPER_CORNER_TIMES: dict[str, tuple[float | None, ...]] = {
     "MPPI": (11.08, 9.60, None, None, None, None),
     "MPPI + SGF(eps)": (11.75, 9.90, None, None, None, None),
