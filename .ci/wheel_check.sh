@@ -21,7 +21,7 @@ wheel=("$tmp"/dist/smppi_gym-*.whl)
 echo "wheel: $(basename "${wheel[0]}") ($(du -h "${wheel[0]}" | cut -f1)), built at $((SECONDS - start)) s"
 
 "$py" -m venv "$tmp/venv"
-"$tmp/venv/bin/pip" install -q -c "$root/constraints.txt" "${wheel[0]}"
+"$tmp/venv/bin/pip" install -q --no-compile -c "$root/constraints.txt" "${wheel[0]}"
 echo "installed into a fresh venv at $((SECONDS - start)) s"
 
 mkdir "$tmp/work"
