@@ -1,7 +1,7 @@
 """The kart circuit of KartTrack-v0 as geometry: projection, friction zones, cost map.
 
 The circuit stands in for the KART 2000 track of Kim et al. (RA-L 2022, section V): 1016 m long,
-8 m wide, four sharp hairpins and two moderate corners (DESIGN.md section 7, second layout). It is
+8 m wide, four sharp hairpins and two moderate corners (the layout in docs/track.md). It is
 pure data, a loop of straight and circular-arc :class:`~smppi_gym.envs.kart.layout.Segment` s
 (:mod:`smppi_gym.envs.kart.layout`), so every quantity is exact:
 

@@ -61,7 +61,7 @@ def cost_map_error(
 
 @dataclass(frozen=True)
 class CornerDifficulty:
-    """One row of the difficulty check (section 1 of the KartTrack issue).
+    """One row of the difficulty check (docs/track.md, "Difficulty check").
 
     Attributes:
         corner_id; radius: centre radius (m); turn_deg: signed turn (deg, + left).

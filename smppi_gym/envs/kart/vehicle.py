@@ -101,7 +101,7 @@ N_ACTION = 2
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Parameters of the kart plant, a car like a 2016 Volvo XC90 (DESIGN.md section 7).
+    """Parameters of the kart plant, a car like a 2016 Volvo XC90 (docs/kart_env.md).
 
     "estimate" marks values chosen as plausible for the class, not measured. Fields are SI.
     """
@@ -137,7 +137,7 @@ class VehicleParams:
     """Steering-wheel angle / road-wheel angle. Typical for the class (CarMaker convention)."""
     road_wheel_lock: float = 0.5
     """rad, road-wheel lock (8 rad at the steering wheel). Estimate from the published 11.8 m
-    turning circle (``asin(L / 5.9 m)`` ~ 0.53 rad); DESIGN.md's starting set said 0.6."""
+    turning circle (``asin(L / 5.9 m)`` ~ 0.53 rad), not the 0.6 rad often quoted for the class."""
     road_wheel_rate_max: float = 1.0
     """rad/s at the road wheel (16 rad/s ~ 920 deg/s at the steering wheel). Estimate: a fast
     electric power-steering actuator."""
@@ -145,10 +145,10 @@ class VehicleParams:
     """s, first-order lag of the steering servo before its rate limit. Estimate."""
     # --- powertrain and brakes ---
     brake_decel_max: float = 9.0
-    """m/s^2, brake limit before the friction limit. DESIGN.md estimate."""
+    """m/s^2, brake limit before the friction limit. Estimate."""
     drive_accel_max: tuple[float, ...] = (4.0, 3.4, 2.7, 2.0, 1.5, 1.1)
     """m/s^2 per gear 1..6: the drive limit (engine torque x overall ratio / (m r_wheel), capped
-    at the 4 m/s^2 traction limit of DESIGN.md). Estimate, decreasing with the gear."""
+    at a 4 m/s^2 traction limit). Estimate, decreasing with the gear."""
     upshift_speeds: tuple[float, ...] = (3.5, 7.0, 10.5, 15.0, 20.0)
     """m/s; above entry k, gear k+1 shifts up to k+2. Estimate, placed so that laps at
     40-60 km/h shift between gears 2 and 5."""
@@ -158,7 +158,7 @@ class VehicleParams:
     shift_time: float = 0.3
     """s, drive-torque interruption on each shift (brakes unaffected). Estimate."""
     drag_coefficient: float = 0.4
-    """N/(m/s)^2, aero drag ``F = c v_x^2``. DESIGN.md estimate (~1/2 rho c_d A)."""
+    """N/(m/s)^2, aero drag ``F = c v_x^2``. Estimate (~1/2 rho c_d A)."""
     rolling_resistance: float = 0.012
     """Rolling-resistance coefficient (force / weight). Typical passenger-car tyre on asphalt."""
     stop_speed: float = 0.2
@@ -166,10 +166,10 @@ class VehicleParams:
     the car backwards. Modelling choice."""
     # --- speed loop ---
     speed_kp: float = 4.0
-    """1/s, proportional gain of the PI speed loop (acceleration per speed error). DESIGN.md,
-    tuned on the prototype."""
+    """1/s, proportional gain of the PI speed loop (acceleration per speed error). Tuned
+    so that the loop's lag does not make a braking car understeer off a sharp corner."""
     speed_ki: float = 0.5
-    """1/s^2, integral gain. DESIGN.md, tuned on the prototype."""
+    """1/s^2, integral gain, tuned with ``speed_kp``."""
     # --- integration ---
     substep: float = 0.01
     """s, RK4 substep."""
