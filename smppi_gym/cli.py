@@ -48,6 +48,7 @@ def _pendulum_study(args: argparse.Namespace) -> int:
         backend=args.backend,
         address=args.address,
         progress=not args.no_progress,
+        trusted=args.trusted,
     )
     start = time.perf_counter()
     if args.replot:
@@ -110,6 +111,7 @@ def _kart_study(args: argparse.Namespace) -> int:
         "workers": args.workers,
         "backend": args.backend,
         "progress": not args.no_progress,
+        "trusted": args.trusted,
     }
     if args.tune:
         methods = [m for m in (args.methods or study.MPC_METHODS) if study.is_mpc(m)]
@@ -182,6 +184,7 @@ def _compare(args: argparse.Namespace) -> int:
             steps=args.steps,
             seeds=args.seeds,
             figures=not args.no_figures,
+            trusted=args.trusted,
         )
     print(result.table)
     figures = "" if args.no_figures else " and figures"
@@ -321,6 +324,16 @@ def _model_errors(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_trusted_flag(parser: Any) -> None:
+    """``--trusted``, for the commands that build agents from presets."""
+    parser.add_argument(
+        "--trusted",
+        action="store_true",
+        help="allow agents that run code from their files: kind = 'python' presets and full "
+        "stable-baselines3 model zips (see docs/security.md); only for files you trust",
+    )
+
+
 def _add_pendulum_study(sub: Any) -> None:
     p = sub.add_parser(
         "pendulum-study",
@@ -362,6 +375,7 @@ def _add_pendulum_study(sub: Any) -> None:
     p.add_argument(
         "--replot", action="store_true", help="redraw table.md and figures from a finished --out"
     )
+    _add_trusted_flag(p)
     p.set_defaults(func=_pendulum_study)
 
 
@@ -425,6 +439,7 @@ def _add_kart_study(sub: Any) -> None:
     k.add_argument("--tuned", help="tuning.json whose chosen settings override the presets")
     k.add_argument("--no-gif", action="store_true", help="skip the MPPI/SMPPI GIF")
     k.add_argument("--no-progress", action="store_true", help="no progress output")
+    _add_trusted_flag(k)
     k.set_defaults(func=_kart_study)
 
 
@@ -468,6 +483,7 @@ def _add_compare(sub: Any) -> None:
     c.add_argument("--steps", type=int, help="override the preset's steps per episode")
     c.add_argument("--seeds", nargs="+", type=int, help="override the preset's seeds")
     c.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _add_trusted_flag(c)
     c.set_defaults(func=_compare)
 
 

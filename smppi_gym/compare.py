@@ -95,15 +95,17 @@ def run_comparison(
     seeds: Sequence[int] | None = None,
     figures: bool = True,
     progress: bool = True,
+    trusted: bool = False,
 ) -> ComparisonResult:
     """Run (or resume) a comparison and write every output; see the module docstring.
     ``agents=None`` runs the env suite's default agents. Every env and agent preset is checked
     before the first episode runs (:func:`smppi_gym.runner.checks.check_specs`): a bad value
-    raises ``ValueError``/``TypeError`` naming the file and the key."""
+    raises ``ValueError``/``TypeError`` naming the file and the key. Agents that run code from
+    a file (``kind = "python"``, a full SB3 model archive) need ``trusted=True``."""
     preset = env_preset if isinstance(env_preset, EnvPreset) else load_env_preset(env_preset)
     agents = default_agents(preset.env_id) if agents is None else agents
     specs = make_specs(preset, agents, steps=steps, seeds=seeds)
-    check_specs(specs, preset.origin)
+    check_specs(specs, preset.origin, trusted=trusted)
     out = Path(out)
     start = time.perf_counter()
     finished, failures, ran = run_episodes(
@@ -113,6 +115,7 @@ def run_comparison(
         workers=workers,
         address=address,
         progress=progress,
+        trusted=trusted,
     )
     table = markdown_table(finished)
     alerts = nonfinite_warnings(finished)

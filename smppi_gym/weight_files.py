@@ -11,6 +11,12 @@ hash, so a re-saved file needs its metadata rewritten too, which the savers do.
 
 A metadata file without ``weights_sha256`` (saved before hashes were stored) still loads, with a
 ``UserWarning`` naming the file: corruption cannot be detected there, only non-finite values.
+
+What a file holds is read from its zip members, never from its name (:func:`archive_kind`): a
+``torch.save`` file (every shipped weights and policy file) holds ``<name>/data.pkl``; a full
+stable-baselines3 model (``model.save``) holds ``data`` and ``policy.pth``, and SB3 unpickles its
+``data`` with cloudpickle, which runs any code in it, whatever the file is called. A matching
+hash says the bytes are the ones the metadata names, not that they are safe.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import hashlib
 import json
 import re
 import warnings
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,6 +34,30 @@ import torch
 
 HASH_KEY = "weights_sha256"
 _SHA256_HEX = re.compile(r"[0-9a-f]{64}")
+TORCH_ARCHIVE = "torch"
+SB3_MODEL_ARCHIVE = "sb3-model"
+SB3_MODEL_MEMBERS = frozenset({"data", "policy.pth"})
+"""The members that make a zip a full stable-baselines3 model archive (``model.save``)."""
+
+
+def archive_kind(path: str | Path) -> str:
+    """What the zip ``path`` holds, from its members: :data:`SB3_MODEL_ARCHIVE` (``data`` and
+    ``policy.pth``: SB3's loader unpickles it with cloudpickle, so it is code) or
+    :data:`TORCH_ARCHIVE` (``<name>/data.pkl``: ``torch.load(weights_only=True)`` reads it
+    without running code). ``ValueError`` naming the file for anything else."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+    except (zipfile.BadZipFile, OSError) as err:
+        raise ValueError(f"{path}: not a zip archive ({err})") from err
+    if SB3_MODEL_MEMBERS <= names:
+        return SB3_MODEL_ARCHIVE
+    if any(n.rpartition("/")[2] == "data.pkl" for n in names):
+        return TORCH_ARCHIVE
+    raise ValueError(
+        f"{path}: neither a torch file (a zip holding <name>/data.pkl) nor a stable-baselines3 "
+        "model archive (a zip holding data and policy.pth)"
+    )
 
 
 def file_sha256(path: str | Path) -> str:

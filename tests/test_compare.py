@@ -115,6 +115,7 @@ def test_a_failing_episode_is_reported_by_id_and_loses_no_other(tiny, mode):
         workers=2,
         progress=False,
         figures=False,
+        trusted=True,  # a kind = "python" preset
     )
     assert sorted(f["episode_id"] for f in res.failures) == ["flaky__s1__o0", "flaky__s1__o1"]
     expected = 2 + 4 * len(others)

@@ -51,7 +51,9 @@ def nan_setup(tmp_path: Path) -> tuple[Path, str, list[str]]:
 def test_a_model_that_returns_nan_is_counted_shown_and_warned_about(nan_setup):
     tmp, env, agents = nan_setup
     with pytest.warns(NonFiniteCommandsWarning, match="'nan_mpc': 12 of 12 commands"):
-        res = run_comparison(env, agents, tmp / "out", workers=1, progress=False, figures=False)
+        res = run_comparison(
+            env, agents, tmp / "out", workers=1, progress=False, figures=False, trusted=True
+        )
     assert len(res.warnings) == 1 and "nan_mpc" in res.warnings[0]
     assert res.summary["warnings"] == res.warnings
     # what made it look perfect: zero actions throughout
@@ -71,14 +73,16 @@ def test_a_model_that_returns_nan_is_counted_shown_and_warned_about(nan_setup):
     assert summary["per_agent"]["nan_mpc"]["nonfinite_commands"]["mean"] == 12.0
     # the count survives the episode file (a resumed run reads it back)
     with pytest.warns(NonFiniteCommandsWarning):
-        again = run_comparison(env, agents, tmp / "out", workers=1, progress=False, figures=False)
+        again = run_comparison(
+            env, agents, tmp / "out", workers=1, progress=False, figures=False, trusted=True
+        )
     assert again.ran == 0 and again.warnings == res.warnings
 
 
 def test_cli_prints_the_nan_warning_and_no_figures_claim_under_no_figures(nan_setup, capsys):
     tmp, env, agents = nan_setup
     argv = ["compare", "--env-preset", env, "--agents", *agents, "--out", str(tmp / "o")]
-    assert main([*argv, "--workers", "1", "--no-figures"]) == 0
+    assert main([*argv, "--workers", "1", "--no-figures", "--trusted"]) == 0
     out, err = capsys.readouterr()
     assert "figures" not in out.splitlines()[-1]
     assert [line for line in err.splitlines() if line.startswith("WARNING: agent 'nan_mpc'")]
@@ -302,7 +306,9 @@ def test_figure_titles_read_as_text_and_axes_carry_units(nan_setup):
     assert option_text({}) == "default reset"
     tmp, env, agents = nan_setup
     with pytest.warns(NonFiniteCommandsWarning):
-        run_comparison(env, agents, tmp / "out", workers=1, progress=False, figures=False)
+        run_comparison(
+            env, agents, tmp / "out", workers=1, progress=False, figures=False, trusted=True
+        )
     from smppi_gym.runner.episodes import load_episode
 
     episodes = [load_episode(p) for p in sorted((tmp / "out" / "episodes").glob("*.npz"))]

@@ -11,6 +11,7 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3 import PPO, SAC, TD3
 
 from smppi_gym.agents import Agent, SB3Agent, make_agent
+from smppi_gym.agents.base import UntrustedCodeError
 from smppi_gym.agents.sb3 import resolve_policy_path
 from smppi_gym.evaluation import run_episode
 from smppi_gym.rl import train
@@ -96,11 +97,13 @@ def test_tiny_training_saves_policy_and_metadata_and_reloads(trained):
     assert rec.actions.shape == (20, 1) and np.all(np.abs(rec.actions) <= 2.0)
 
 
-def test_full_model_zip_loads_as_well(tmp_path):
+def test_full_model_zip_loads_only_when_trusted(tmp_path):
     env = gym.make(ENV_ID)
     model = TD3("MlpPolicy", env, seed=0, policy_kwargs=dict(SMALL), device="cpu")
     model.save(tmp_path / "td3_model.zip")
-    agent = SB3Agent.load(tmp_path / "td3_model.zip", action_space=env.action_space)
+    with pytest.raises(UntrustedCodeError, match=r"td3_model\.zip is a full stable-baselines3"):
+        SB3Agent.load(tmp_path / "td3_model.zip", action_space=env.action_space)
+    agent = SB3Agent.load(tmp_path / "td3_model.zip", action_space=env.action_space, trusted=True)
     obs = observations(1)[0]
     np.testing.assert_array_equal(agent.act(obs), model.predict(obs, deterministic=True)[0])
 

@@ -7,6 +7,17 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 
+class UntrustedCodeError(ValueError):
+    """Building this agent would run code named by or stored in a file (a ``kind = "python"``
+    preset's ``entry_point``, a full stable-baselines3 model archive, a policy file that needs
+    more than weights-only unpickling) and the caller did not opt in with ``trusted=True``
+    (``--trusted`` on the command line). See ``docs/security.md``."""
+
+
+TRUST_HINT = "pass --trusted on the command line (trusted=True in Python) only if you trust it"
+"""How to opt in, as every :class:`UntrustedCodeError` message ends."""
+
+
 @runtime_checkable
 class Agent(Protocol):
     """A policy for a gymnasium loop.

@@ -1,5 +1,11 @@
 """Build agents from resolved preset tables: one builder per agent kind
-(:data:`smppi_gym.presets.AGENT_KINDS`); what is specific to an env comes from its suite."""
+(:data:`smppi_gym.presets.AGENT_KINDS`); what is specific to an env comes from its suite.
+
+Trust: a ``kind = "python"`` table calls the function its ``entry_point`` names, and a full
+stable-baselines3 model archive as an SB3 table's ``policy`` is unpickled with cloudpickle; both
+run code from a file, so they are built only with ``trusted=True`` (``--trusted`` on the command
+line) and raise :class:`~smppi_gym.agents.base.UntrustedCodeError` otherwise
+(:func:`untrusted_code` says which tables need it)."""
 
 from __future__ import annotations
 
@@ -10,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from smppi_gym.agents.base import Agent
+from smppi_gym.agents.base import TRUST_HINT, Agent, UntrustedCodeError
 from smppi_gym.agents.mpc import MPCAgent
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig, config_from_dict
 from smppi_gym.control.controllers import MPPI, SMPPI
@@ -121,9 +127,42 @@ def build_mpc_agent(request: AgentRequest) -> Agent:
     )
 
 
+def untrusted_code(table: dict[str, Any], name: str) -> str | None:
+    """Why building the agent of ``table`` runs code from a file (a ``kind = "python"``
+    entry point, a full SB3 model archive as its ``policy``), or ``None``. A policy file that is
+    missing or unreadable is left to its loader, which names the problem."""
+    from smppi_gym.presets import agent_kind
+
+    kind = agent_kind(table, name)
+    if kind == "python":
+        return _python_refusal(table, name)
+    if kind == "sb3" and "policy" in table:
+        from smppi_gym.agents.sb3 import model_archive_refusal, resolve_policy_path
+        from smppi_gym.weight_files import SB3_MODEL_ARCHIVE, archive_kind
+
+        path = resolve_policy_path(table["policy"])
+        try:
+            is_model = path.is_file() and archive_kind(path) == SB3_MODEL_ARCHIVE
+        except ValueError:
+            return None
+        return model_archive_refusal(path) if is_model else None
+    return None
+
+
+def _python_refusal(table: dict[str, Any], name: str) -> str:
+    return (
+        f"{name}: kind = 'python' calls entry_point {table['entry_point']!r}, which runs "
+        f"Python code with your rights; {TRUST_HINT}"
+    )
+
+
 def build_python_agent(request: AgentRequest) -> Agent:
-    """``entry_point(env_id=..., name=..., **kwargs)`` must return an :class:`Agent`."""
+    """``entry_point(env_id=..., name=..., **kwargs)`` must return an :class:`Agent`; only
+    for a request with ``trusted`` (:class:`~smppi_gym.agents.base.UntrustedCodeError`
+    otherwise, before anything is imported)."""
     table, name = request.table, request.name
+    if not request.trusted:
+        raise UntrustedCodeError(_python_refusal(table, name))
     module, _, func = str(table["entry_point"]).partition(":")
     if not module or not func:
         raise ValueError(
@@ -160,6 +199,7 @@ def build_sb3_agent(request: AgentRequest) -> Agent:
         action_space=spaces[1],
         name=request.name,
         env_kwargs=request.env_kwargs,
+        trusted=request.trusted,
     )
 
 
@@ -170,15 +210,17 @@ def make_agent_from_table(
     name: str = "agent",
     env_kwargs: dict[str, Any] | None = None,
     spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None,
+    trusted: bool = False,
 ) -> Agent:
     """An agent of any kind from a resolved preset table (see :func:`make_agent`), built by its
     kind's builder in :data:`smppi_gym.presets.AGENT_KINDS`. ``spaces`` are the
-    ``(observation_space, action_space)`` of the env the agent acts in, where already built."""
+    ``(observation_space, action_space)`` of the env the agent acts in, where already built.
+    ``trusted``: allow agents that run code from files (see the module docstring)."""
     from smppi_gym.presets import AGENT_KINDS, agent_kind
 
     module, _, func = AGENT_KINDS[agent_kind(table, name)].builder.partition(":")
     builder = getattr(importlib.import_module(module), func)
-    request = AgentRequest(env_id, table, name, dict(env_kwargs or {}), spaces)
+    request = AgentRequest(env_id, table, name, dict(env_kwargs or {}), spaces, trusted)
     agent: Agent = builder(request)
     return agent
 
@@ -189,6 +231,7 @@ def make_agent(
     *,
     name: str | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    trusted: bool = False,
 ) -> Agent:
     """Any agent from a preset name or ``.toml`` path, dispatching on the preset's kind:
     a ``controller`` key builds an :class:`MPCAgent`, ``kind = "sb3"`` (or an ``algo`` key) an
@@ -199,7 +242,9 @@ def make_agent(
     ``env_kwargs`` are the env's; the preset's own ``env_kwargs`` (its interface, e.g. an RL
     policy's observation mode) are merged in by :func:`smppi_gym.presets.merge_env_kwargs`,
     which raises ``ValueError`` on a key both set differently. Build the env the agent acts in
-    with :func:`agent_env_kwargs`."""
+    with :func:`agent_env_kwargs`. ``trusted``: allow agents that run code from a file (a
+    ``kind = "python"`` preset, a full SB3 model archive as ``policy``); without it they raise
+    :class:`~smppi_gym.agents.base.UntrustedCodeError`."""
     from smppi_gym.presets import load_agent_preset, merge_env_kwargs
 
     preset_name, table = load_agent_preset(name_or_path, env_id)
@@ -207,7 +252,7 @@ def make_agent(
     merged = merge_env_kwargs(
         env_kwargs or {}, table.get("env_kwargs", {}), agent=label, source="env_kwargs"
     )
-    return make_agent_from_table(env_id, table, name=label, env_kwargs=merged)
+    return make_agent_from_table(env_id, table, name=label, env_kwargs=merged, trusted=trusted)
 
 
 def agent_env_kwargs(

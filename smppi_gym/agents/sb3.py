@@ -2,15 +2,18 @@
 
 Files: a policy file is what ``policy.save(path)`` writes (the policy's weights and constructor
 arguments, no optimizer or replay buffer), with a JSON metadata file beside it (same stem,
-``.json``) written by :func:`smppi_gym.rl.train`. A full SB3 model zip (``model.save``) loads as
-well; its optimizer state is dropped.
+``.json``) written by :func:`smppi_gym.rl.train`. A full SB3 model zip (``model.save``) loads
+with ``trusted=True`` only; its optimizer state is dropped.
 
 Trust and integrity: the metadata's ``weights_sha256`` (sha256 of the policy file's bytes, see
-:mod:`smppi_gym.weight_files`) is checked before the file is unpickled. Policy files are read with
-``torch.load(weights_only=True)`` and an allowlist of the classes ``policy.save`` writes; a file
-that needs more is refused unless loaded with ``trusted=True`` (``weights_only=False``). Policy
-files loaded that way, and full SB3 model zips (SB3 unpickles them with cloudpickle), are code:
-load them only from sources you trust.
+:mod:`smppi_gym.weight_files`) is checked before the file is unpickled. What a file is comes from
+its zip members, never its name (:func:`smppi_gym.weight_files.archive_kind`). A policy file
+(``<name>/data.pkl``) is read with ``torch.load(weights_only=True)`` and an allowlist of the
+classes ``policy.save`` writes; a file that needs more is refused unless loaded with
+``trusted=True`` (``weights_only=False``). A full SB3 model archive (``data`` and ``policy.pth``,
+whatever it is called) is unpickled by SB3 with cloudpickle, which runs any code in it: without
+``trusted=True`` it raises :class:`~smppi_gym.agents.base.UntrustedCodeError` before anything is
+unpickled, with or without a matching hash.
 
 Action units: a policy trained with ``normalize_actions`` (the default of ``train-rl``) emits
 actions in [-1, 1] and the agent maps them linearly onto the env's box (the same map as
@@ -29,7 +32,6 @@ from __future__ import annotations
 import importlib
 import pickle
 import warnings
-import zipfile
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -38,8 +40,14 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from smppi_gym.agents.base import check_observation
-from smppi_gym.weight_files import check_finite_tensors, read_json_object, verify_sha256
+from smppi_gym.agents.base import TRUST_HINT, UntrustedCodeError, check_observation
+from smppi_gym.weight_files import (
+    SB3_MODEL_ARCHIVE,
+    archive_kind,
+    check_finite_tensors,
+    read_json_object,
+    verify_sha256,
+)
 
 METADATA_FORMAT = "smppi_gym.sb3-policy/1"
 POLICY_SUFFIX = ".pt"
@@ -242,8 +250,10 @@ class SB3Agent:
         of the classes a ``policy.save`` file names (spaces, numpy arrays, torch activations and
         optimizers, SB3 feature extractors); a file naming anything else raises ``ValueError``
         unless ``trusted=True``, which unpickles it with ``weights_only=False``: a policy file is
-        then code, to load only from a source you trust. A full SB3 model zip is always loaded
-        by SB3's own loader, which unpickles with cloudpickle: it is trusted code too. Metadata
+        then code, to load only from a source you trust. A full SB3 model archive (a zip holding
+        ``data`` and ``policy.pth``, whatever its name) is loaded by SB3's own loader, which
+        unpickles with cloudpickle, only with ``trusted=True``; otherwise it raises
+        :class:`~smppi_gym.agents.base.UntrustedCodeError` before anything is read. Metadata
         without ``weights_sha256`` (an older save) or no metadata file loads with a
         ``UserWarning``; non-finite weights raise ``ValueError`` naming the file and tensor.
 
@@ -321,14 +331,16 @@ class SB3Agent:
 
 
 def _load_policy(path: Path, meta: Mapping[str, Any], device: str, trusted: bool) -> Any:
-    """The SB3 policy in ``path``: a ``policy.save`` file or a full ``model.save`` zip."""
+    """The SB3 policy in ``path``: a ``policy.save`` file or, ``trusted``, a full ``model.save``
+    zip (told apart by their zip members, not by the file's name)."""
     try:
-        with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
-    except (zipfile.BadZipFile, OSError) as err:
-        raise ValueError(f"{path}: not an SB3 policy file (not a zip archive: {err})") from err
+        kind = archive_kind(path)
+    except ValueError as err:
+        raise ValueError(f"{path}: not an SB3 policy file ({err})") from err
+    if kind == SB3_MODEL_ARCHIVE and not trusted:
+        raise UntrustedCodeError(model_archive_refusal(path))
     try:
-        if "policy.pth" in names and "data" in names:  # a full SB3 model zip
+        if kind == SB3_MODEL_ARCHIVE:
             policy = _load_model_zip(path, meta, device)
         else:
             policy_cls = _policy_class(path, meta)
@@ -352,6 +364,15 @@ def _load_policy(path: Path, meta: Mapping[str, Any], device: str, trusted: bool
         ) from err
     check_finite_tensors(policy.state_dict(), path)
     return policy
+
+
+def model_archive_refusal(path: Path) -> str:
+    """Why a full SB3 model archive is not loaded without ``trusted=True``, and how to load it."""
+    return (
+        f"{path} is a full stable-baselines3 model archive (a zip holding data and policy.pth), "
+        "which SB3 unpickles with cloudpickle: loading it runs any code it holds; "
+        f"{TRUST_HINT}, or load a policy file saved with model.policy.save instead"
+    )
 
 
 def _load_model_zip(path: Path, meta: Mapping[str, Any], device: str) -> Any:
@@ -419,10 +440,9 @@ def _read_policy_file(path: Path, device: str, trusted: bool) -> dict[str, Any]:
             with torch.serialization.safe_globals(_policy_file_globals()):
                 saved = torch.load(path, map_location=device, weights_only=True)
     except pickle.UnpicklingError as err:
-        raise ValueError(
+        raise UntrustedCodeError(
             f"{path}: not loadable as a weights-only policy file ({_unpickler_reason(err)}); "
-            "policy files can run code when unpickled: if you trust this one, load it with "
-            "SB3Agent.load(..., trusted=True)"
+            f"unpickling it in full can run code it holds: {TRUST_HINT}"
         ) from err
     if not isinstance(saved, dict) or "state_dict" not in saved or "data" not in saved:
         raise ValueError(f"{path}: not an SB3 policy file (no state_dict and data)")

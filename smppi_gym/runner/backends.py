@@ -4,7 +4,10 @@ message)`` per episode; :func:`run_episodes` adds resuming from per-episode file
 ``local`` runs episodes in spawned processes with one torch thread each (in-process when
 ``workers <= 1``); ``ray`` runs them as Ray tasks on a local instance bound to 127.0.0.1
 (dashboard and usage statistics off) or on an existing cluster (``address``). The episode
-function is the same, so both give the same numbers for the same seeds. A failing episode is
+function is the same, so both give the same numbers for the same seeds. An existing cluster
+must answer at ``address`` within :data:`DEFAULT_RAY_TIMEOUT_S` seconds (or the number of seconds
+in the ``SMPPI_GYM_RAY_TIMEOUT_S`` environment variable), else the run stops with a
+``ValueError`` naming the address before any episode starts. A failing episode is
 reported with its id and does not stop the others; a worker process that dies is retried in
 isolation so that only the episode that kills it fails.
 
@@ -13,11 +16,17 @@ local Ray instance the runner starts shares the driver's fate (Ray starts its GC
 with ``PR_SET_PDEATHSIG`` on Linux; their workers exit when the raylet is gone, Ray's two node
 agents within about a minute). Ctrl-C stops the workers at once; finished episodes stay on
 disk and a rerun resumes from them.
+
+``trusted`` (:func:`run_episodes`) is passed to every worker's agent builder: without it, agents
+that run code from a file are refused before any episode starts
+(:func:`smppi_gym.runner.checks.check_trusted`).
 """
 
 from __future__ import annotations
 
+import math
 import os
+import socket
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -30,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from smppi_gym.runner.checks import check_trusted
 from smppi_gym.runner.episodes import (
     EpisodeResult,
     finished_episode,
@@ -40,6 +50,10 @@ from smppi_gym.runner.episodes import (
 from smppi_gym.runner.specs import EpisodeSpec
 
 BACKENDS = ("local", "ray")
+RAY_TIMEOUT_ENV = "SMPPI_GYM_RAY_TIMEOUT_S"
+DEFAULT_RAY_TIMEOUT_S = 60.0
+"""How long an existing Ray cluster (``address``) may take to answer; ``RAY_TIMEOUT_ENV``
+overrides it. Ray itself retries an unreachable address for minutes."""
 
 Done = Callable[[EpisodeSpec, EpisodeResult], None]
 Failed = Callable[[EpisodeSpec, str], None]
@@ -122,31 +136,35 @@ def _pool(workers: int, ctx: Any) -> Iterator[ProcessPoolExecutor]:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_serial(specs: Sequence[EpisodeSpec], done: Done, failed: Failed) -> None:
+def run_serial(
+    specs: Sequence[EpisodeSpec], done: Done, failed: Failed, trusted: bool = False
+) -> None:
     for spec in specs:
         try:
-            episode = run_spec(spec)
+            episode = run_spec(spec, trusted=trusted)
         except Exception as err:
             failed(spec, f"{type(err).__name__}: {err}")
         else:
             done(spec, episode)
 
 
-def run_local(specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Failed) -> None:
+def run_local(
+    specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Failed, trusted: bool = False
+) -> None:
     """Spawned worker processes (one torch thread each). A process that dies breaks the pool:
     the episodes then in flight are rerun one per fresh process (so only the culprit fails) and
     the queued ones go to a fresh pool."""
     import multiprocessing as mp
 
     if workers <= 1:
-        run_serial(specs, done, failed)
+        run_serial(specs, done, failed, trusted)
         return
     ctx = mp.get_context("spawn")
     in_flight: list[EpisodeSpec] = []
     queued: list[EpisodeSpec] = []
     with _pool(min(workers, len(specs)), ctx) as pool:
         futures: dict[Future[EpisodeResult], EpisodeSpec] = {
-            pool.submit(run_spec, s): s for s in specs
+            pool.submit(run_spec, s, trusted=trusted): s for s in specs
         }
         pending: set[Future[EpisodeResult]] = set(futures)
         while pending:
@@ -170,7 +188,7 @@ def run_local(specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Fa
     for spec in in_flight:  # isolate: one process per episode that was running
         with _pool(1, ctx) as single:
             try:
-                episode = single.submit(run_spec, spec).result()
+                episode = single.submit(run_spec, spec, trusted=trusted).result()
             except BrokenProcessPool:
                 failed(spec, "the worker process died (killed or crashed) running this episode")
             except Exception as err:
@@ -178,7 +196,7 @@ def run_local(specs: Sequence[EpisodeSpec], workers: int, done: Done, failed: Fa
             else:
                 done(spec, episode)
     if queued:
-        run_local(queued, workers, done, failed)
+        run_local(queued, workers, done, failed, trusted)
 
 
 LOOPBACK_ENV = {
@@ -212,16 +230,66 @@ def ray_init_kwargs(address: str | None, workers: int) -> dict[str, Any]:
     return kwargs
 
 
+def ray_timeout_s() -> float:
+    """The seconds an existing Ray cluster may take to answer: ``SMPPI_GYM_RAY_TIMEOUT_S``, else
+    :data:`DEFAULT_RAY_TIMEOUT_S`; ``ValueError`` naming the variable for a bad value."""
+    raw = os.environ.get(RAY_TIMEOUT_ENV)
+    if raw is None:
+        return DEFAULT_RAY_TIMEOUT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{RAY_TIMEOUT_ENV} must be a positive number of seconds, got {raw!r}")
+    return value
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a Ray address ``host:port`` or ``ray://host:port`` (IPv6 in
+    brackets); ``None`` for the forms Ray resolves itself (``auto``, ``local``)."""
+    hostport = address.removeprefix("ray://").rstrip("/")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    return host.strip("[]") or "127.0.0.1", int(port)
+
+
+def wait_for_ray(address: str, timeout_s: float, poll_s: float = 0.5) -> None:
+    """Return once the Ray cluster at ``address`` accepts a TCP connection; ``ValueError``
+    naming the address and the last error after ``timeout_s`` seconds of refused or timed-out
+    connections (Ray's own connect would retry for minutes)."""
+    target = _host_port(address)
+    if target is None:
+        return
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            with socket.create_connection(target, timeout=max(0.05, min(left, 5.0))):
+                return
+        except OSError as err:
+            if time.monotonic() + poll_s >= deadline:
+                raise ValueError(
+                    f"no Ray cluster answers at --address {address} within {timeout_s:g} s "
+                    f"({type(err).__name__}: {err}); check the address, or allow more time "
+                    f"with {RAY_TIMEOUT_ENV}"
+                ) from err
+        time.sleep(poll_s)
+
+
 def run_ray(
     specs: Sequence[EpisodeSpec],
     workers: int,
     done: Done,
     failed: Failed,
     address: str | None = None,
+    trusted: bool = False,
 ) -> None:
     """Episodes as Ray tasks (``num_cpus=1`` each, no retries). Starts (and stops) a local
     instance bound to 127.0.0.1 unless Ray is already initialised or ``address`` is given; a
-    remote cluster needs smppi-gym installed on its nodes."""
+    remote cluster needs smppi-gym installed on its nodes and must answer within
+    :func:`ray_timeout_s` (:func:`wait_for_ray`)."""
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
     if address is None:
         os.environ.update(LOOPBACK_ENV)
@@ -238,10 +306,12 @@ def run_ray(
         ) from err
     started = not ray.is_initialized()
     if started:
+        if address is not None:
+            wait_for_ray(address, ray_timeout_s())
         ray.init(**ray_init_kwargs(address, workers))
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_spec)
-        refs = {remote.remote(s): s for s in specs}
+        refs = {remote.remote(s, trusted=trusted): s for s in specs}
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for ref in ready:
@@ -271,12 +341,14 @@ def check_backend(backend: str, address: str | None) -> None:
 class Execution:
     """Where a study's episodes run, as one value for functions that pass it on to
     :func:`run_episodes`: ``workers`` processes (``local``) or Ray tasks at once (``ray``, on a
-    local instance, or on the cluster at ``address``), with a progress line per episode."""
+    local instance, or on the cluster at ``address``), with a progress line per episode.
+    ``trusted``: allow agents that run code from files (see :func:`run_episodes`)."""
 
     workers: int = 2
     backend: str = "local"
     address: str | None = None
     progress: bool = True
+    trusted: bool = False
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -294,6 +366,7 @@ class Execution:
             workers=self.workers,
             address=self.address,
             progress=self.progress,
+            trusted=self.trusted,
         )
 
 
@@ -305,11 +378,17 @@ def run_episodes(
     workers: int = 2,
     address: str | None = None,
     progress: bool = True,
+    trusted: bool = False,
 ) -> tuple[list[EpisodeResult], list[dict[str, str]], int]:
     """Run the specs not yet finished in ``folder`` (each episode saved there as it finishes,
     so a rerun skips it) on ``backend``. Returns the finished episodes in spec order, the
-    failures (``episode_id``, ``error``) and how many episodes this call ran."""
+    failures (``episode_id``, ``error``) and how many episodes this call ran.
+
+    Agents that run code from a file (``kind = "python"``, a full SB3 model archive) need
+    ``trusted``: without it :class:`~smppi_gym.agents.base.UntrustedCodeError` is raised before
+    anything runs (:func:`~smppi_gym.runner.checks.check_trusted`)."""
     check_backend(backend, address)
+    check_trusted(specs, trusted)
     folder.mkdir(parents=True, exist_ok=True)
     episodes: dict[str, EpisodeResult] = {}
     for spec in specs:
@@ -345,8 +424,8 @@ def run_episodes(
         print(f"skipping {len(specs) - len(todo)} finished episode(s) found in {folder}")
     if todo:
         if backend == "ray":
-            run_ray(todo, workers, done, failed, address)
+            run_ray(todo, workers, done, failed, address, trusted)
         else:
-            run_local(todo, workers, done, failed)
+            run_local(todo, workers, done, failed, trusted)
     finished = [episodes[s.episode_id] for s in specs if s.episode_id in episodes]
     return finished, failures, len(todo) - len(failures)

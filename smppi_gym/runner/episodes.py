@@ -78,9 +78,10 @@ def _metrics(rec: Any, action_range: np.ndarray, sample_rate: float) -> dict[str
     return metrics
 
 
-def run_spec(spec: EpisodeSpec) -> EpisodeResult:
+def run_spec(spec: EpisodeSpec, *, trusted: bool = False) -> EpisodeResult:
     """Run one episode (in a worker): the env, then the agent acting in it (from the spec's
-    table, with the env's spaces), then the suite's scores."""
+    table, with the env's spaces; ``trusted`` allows agents that run code from files), then the
+    suite's scores."""
     import gymnasium as gym
     import torch
 
@@ -97,6 +98,7 @@ def run_spec(spec: EpisodeSpec) -> EpisodeResult:
             name=spec.agent_name,
             env_kwargs=spec.env_kwargs,
             spaces=(env.observation_space, env.action_space),
+            trusted=trusted,
         )
         is_mpc = getattr(agent, "diagnostics", None) is not None or hasattr(agent, "controller")
         start = time.perf_counter()

@@ -332,11 +332,17 @@ def choose_point(points: Mapping[int, Sequence[Mapping[str, Any]]], rule: str = 
 
 
 def _run(
-    specs: Sequence[EpisodeSpec], folder: Path, workers: int, backend: str, progress: bool
+    specs: Sequence[EpisodeSpec],
+    folder: Path,
+    workers: int,
+    backend: str,
+    progress: bool,
+    trusted: bool = False,
 ) -> tuple[list[EpisodeResult], list[dict[str, str]]]:
-    """Run (or resume from ``folder``) the specs; ``ValueError`` only if every one failed."""
+    """Run (or resume from ``folder``) the specs; ``ValueError`` only if every one failed.
+    ``trusted``: allow agents that run code from files (see :func:`run_episodes`)."""
     episodes, failures, _ = run_episodes(
-        specs, folder, workers=workers, backend=backend, progress=progress
+        specs, folder, workers=workers, backend=backend, progress=progress, trusted=trusted
     )
     if failures and not episodes:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
@@ -367,6 +373,7 @@ def tune(
     backend: str = "local",
     progress: bool = True,
     rule: str = "lap-time",
+    trusted: bool = False,
 ) -> dict[str, Any]:
     """Run :data:`TUNING_GRID` for every MPC method and model on the tuning preset and pick each
     one's best point by ``rule`` (:func:`choose_point`). Writes ``OUT/<scenario>/tuning.csv``
@@ -389,7 +396,9 @@ def tune(
         point_of.update({s.episode_id: k for s in batch})
         specs += batch
     folder = out / scenario
-    episodes, failures = _run(specs, folder / "tuning_episodes", workers, backend, progress)
+    episodes, failures = _run(
+        specs, folder / "tuning_episodes", workers, backend, progress, trusted
+    )
     rows = [{"grid": point_of[ep.spec.episode_id], **episode_row(ep)} for ep in episodes]
     write_csv(folder / "tuning.csv", rows)
     chosen: dict[str, Any] = {}
@@ -462,6 +471,7 @@ def run_study(
     backend: str = "local",
     progress: bool = True,
     gif: bool = True,
+    trusted: bool = False,
 ) -> StudyResult:
     """Run the study (resuming from ``OUT/<scenario>/episodes/``) and write, in
     ``OUT/<scenario>/``, ``episodes.csv``, ``table.md`` (ours beside the paper's), the figures
@@ -471,7 +481,7 @@ def run_study(
     preset = study_preset(scenario, size, seeds)
     specs = make_specs(preset, methods, models, scenario, size, overrides)
     folder = out / scenario
-    episodes, failures = _run(specs, folder / "episodes", workers, backend, progress)
+    episodes, failures = _run(specs, folder / "episodes", workers, backend, progress, trusted)
     rows = [episode_row(ep) for ep in episodes]
     write_csv(folder / "episodes.csv", rows)
     title = (

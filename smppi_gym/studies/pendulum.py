@@ -122,7 +122,7 @@ def run_specs(
     the env preset's file, or the agent preset's), then run (or resume from ``folder``) them on
     the comparison runner with ``execution``'s backend; ``ValueError`` naming the failed
     episodes if any failed."""
-    check_specs(specs, source)
+    check_specs(specs, source, trusted=execution.trusted)
     episodes, failures, _ = execution.run(specs, folder)
     if failures:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)

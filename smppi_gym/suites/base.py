@@ -27,13 +27,16 @@ if TYPE_CHECKING:
 class AgentRequest:
     """What an agent builder of :data:`smppi_gym.presets.AGENT_KINDS` gets: the env id, the
     resolved table, the agent's name, the kwargs of the env it acts in and, where the caller
-    already built that env, its ``(observation_space, action_space)``."""
+    already built that env, its ``(observation_space, action_space)``. ``trusted``: the caller
+    allows agents that run code from files (a ``kind = "python"`` entry point, a full SB3 model
+    archive); builders of such agents refuse otherwise."""
 
     env_id: str
     table: dict[str, Any]
     name: str
     env_kwargs: dict[str, Any]
     spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None
+    trusted: bool = False
 
 
 @dataclass(frozen=True)
