@@ -83,7 +83,12 @@ def _make_controller(
     Config errors name ``<name>.config`` (the per-action shapes are checked against the task's
     action dimension only here, by the controller)."""
     source = f"{kwargs.pop('name')}.config"
-    common = {"action_dim": parts.task.action_dim, "rollout": parts.rollout, **kwargs}
+    common = {
+        "action_dim": parts.task.action_dim,
+        "rollout": parts.rollout,
+        "rollout_memory": parts.rollout_memory,
+        **kwargs,
+    }
     cls: type[MPPIConfig] | type[SMPPIConfig] = MPPIConfig if kind == "mppi" else SMPPIConfig
     cfg = config_from_dict(cls, values, source=source)
     try:

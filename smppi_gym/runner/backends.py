@@ -311,7 +311,8 @@ def run_ray(
         ray.init(**ray_init_kwargs(address, workers))
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_spec)
-        refs = {remote.remote(s, trusted=trusted): s for s in specs}
+        # Ray's stubs type .remote() by positional parameters only; run_spec takes the keyword.
+        refs = {remote.remote(s, trusted=trusted): s for s in specs}  # type: ignore[call-arg]
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for ref in ready:

@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     import torch
 
     from smppi_gym.agents.mpc import MPCTask, OnlineLearner
+    from smppi_gym.control.controllers import RolloutMemory
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,9 @@ class MPCParts:
     instead of stepping ``dynamics`` and ``cost`` (the same function, faster).
     ``blocked_rollout``: that rollout splits its samples over torch's threads itself
     (:func:`smppi_gym.parallel.map_blocks`), so the agent runs the rest of each act on one
-    (:func:`smppi_gym.parallel.one_torch_thread`)."""
+    (:func:`smppi_gym.parallel.one_torch_thread`). ``rollout_memory``: what the model holds per
+    sample during one command, for the controller's memory estimate (default: a model stepped
+    per plan step; see :class:`smppi_gym.control.controllers.RolloutMemory`)."""
 
     task: MPCTask
     dynamics: Callable[..., Any]
@@ -72,6 +75,7 @@ class MPCParts:
     learner: OnlineLearner | None = None
     rollout: Callable[..., Any] | None = None
     blocked_rollout: bool = False
+    rollout_memory: RolloutMemory | None = None
 
 
 EpisodeScorer = Callable[[Any], dict[str, float]]

@@ -159,6 +159,7 @@ def _load_learned(name: str, params: Any, weights: str | None) -> Any:
 
 def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPCParts:
     """A learned history MLP and its task, planning through the model's fused rollout."""
+    from smppi_gym.control.controllers import RolloutMemory
     from smppi_gym.envs.kart.task import KartHistoryTask
     from smppi_gym.models.vehicle_mlp import LearnedVehicleModel
 
@@ -170,7 +171,16 @@ def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPC
         return learned.rollout(state, actions, cost)
 
     task = KartHistoryTask(learned.history, dt=params.control_dt, friction=learned.friction)
-    return MPCParts(task, learned.step, cost, rollout=rollout, blocked_rollout=True)
+    # The fused rollout keeps a (T + h - 1, pair + friction + 1, K) buffer and, per sample, one
+    # row per hidden unit of the net (plus the default's allowance for the cost's terms).
+    hidden = sum(w.shape[0] + 1 for w in learned.augmented_layers_t[:-1])
+    memory = RolloutMemory(
+        per_step=learned.pair + learned.friction + 1,
+        per_sample=RolloutMemory.per_sample + hidden,
+    )
+    return MPCParts(
+        task, learned.step, cost, rollout=rollout, blocked_rollout=True, rollout_memory=memory
+    )
 
 
 def build_reference_driver(request: AgentRequest) -> Any:
