@@ -112,6 +112,7 @@ def run_comparison(
     seeds: Sequence[int] | None = None,
     figures: bool = True,
     progress: bool = True,
+    trusted: bool = False,
 ) -> ComparisonResult:
     """Run (or resume) a comparison and write every output; see the module docstring.
     ``agents=None`` runs the env suite's default agents. The settings and every env and agent
@@ -120,11 +121,14 @@ def run_comparison(
     ``TypeError`` naming the file and the key. ``out`` holding another run's episodes raises
     :class:`~smppi_gym.runner.outputs.OutputConflict`, ``out`` in use by another run
     :class:`~smppi_gym.runner.outputs.FolderInUse` (both ``ValueError``), before anything
-    runs."""
+    runs. Agents that run code from a file (``kind = "python"``, a full SB3 model archive) need
+    ``trusted=True``."""
     preset = env_preset if isinstance(env_preset, EnvPreset) else load_env_preset(env_preset)
     agents = default_agents(preset.env_id) if agents is None else agents
     check_execution(backend, address, workers)
-    specs = check_specs(make_specs(preset, agents, steps=steps, seeds=seeds), preset.origin)
+    specs = check_specs(
+        make_specs(preset, agents, steps=steps, seeds=seeds), preset.origin, trusted=trusted
+    )
     out = Path(out)
     with locked(out):
         make_folder(out)
@@ -138,6 +142,7 @@ def run_comparison(
             address=address,
             progress=progress,
             check=False,
+            trusted=trusted,
         )
         table = markdown_table(finished)
         alerts = nonfinite_warnings(finished)

@@ -357,13 +357,15 @@ def _run(
     backend: str,
     progress: bool,
     outputs: Sequence[str] = (),
+    trusted: bool = False,
 ) -> tuple[list[EpisodeResult], list[dict[str, str]]]:
     """Check the specs, then run (or resume from ``folder``) them;
     :class:`~smppi_gym.runner.outputs.EpisodesFailed` only if every one failed, after removing
     the ``outputs`` (file names or glob patterns in ``folder``'s parent) an earlier run wrote
-    (they would describe another run)."""
+    (they would describe another run). ``trusted``: allow agents that run code from files (see
+    :func:`run_episodes`)."""
     episodes, failures, _ = run_episodes(
-        specs, folder, workers=workers, backend=backend, progress=progress
+        specs, folder, workers=workers, backend=backend, progress=progress, trusted=trusted
     )
     if failures and not episodes:
         for pattern in outputs:
@@ -395,6 +397,7 @@ def tune(
     backend: str = "local",
     progress: bool = True,
     rule: str = "lap-time",
+    trusted: bool = False,
 ) -> dict[str, Any]:
     """Run :data:`TUNING_GRID` for every MPC method and model on the tuning preset and pick each
     one's best point by ``rule`` (:func:`choose_point`). Writes ``OUT/<scenario>/tuning.csv``
@@ -418,7 +421,7 @@ def tune(
         specs += batch
     folder = out / scenario
     episodes, failures = _run(
-        specs, folder / "tuning_episodes", workers, backend, progress, TUNING_OUTPUTS
+        specs, folder / "tuning_episodes", workers, backend, progress, TUNING_OUTPUTS, trusted
     )
     rows = [
         {"grid": point_of[ep.spec.episode_id], **episode_row(ep, preset.name, GRID_TUNING)}
@@ -519,6 +522,7 @@ def run_study(
     progress: bool = True,
     gif: bool = True,
     tuned: str | Path | None = None,
+    trusted: bool = False,
 ) -> StudyResult:
     """Run the study (resuming from ``OUT/<scenario>/episodes/``) and write, in
     ``OUT/<scenario>/``, ``episodes.csv``, ``table.md`` (ours beside the paper's), the figures
@@ -530,7 +534,9 @@ def run_study(
     preset = study_preset(scenario, size, seeds)
     specs = make_specs(preset, methods, models, scenario, size, overrides)
     folder = out / scenario
-    episodes, failures = _run(specs, folder / "episodes", workers, backend, progress, OUTPUTS)
+    episodes, failures = _run(
+        specs, folder / "episodes", workers, backend, progress, OUTPUTS, trusted
+    )
     tuning = tuning_label(tuned) if tuned is not None or not overrides else "overrides"
     rows = [episode_row(ep, preset.name, tuning) for ep in episodes]
     write_csv(folder / "episodes.csv", rows)

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 
     from smppi_gym.agents.base import EnvInterface
     from smppi_gym.agents.mpc import MPCTask, OnlineLearner
+    from smppi_gym.control.controllers import RolloutMemory
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,9 @@ class AgentRequest:
     """What an agent builder of :data:`smppi_gym.presets.AGENT_KINDS` gets: the env id, the
     resolved table, the agent's name, the kwargs of the env it acts in, where the caller
     already built that env its ``(observation_space, action_space)``, and that env as the
-    agent's observation errors name it."""
+    agent's observation errors name it. ``trusted``: the caller allows agents that run code from
+    files (a ``kind = "python"`` entry point, a full SB3 model archive); builders of such agents
+    refuse otherwise."""
 
     env_id: str
     table: dict[str, Any]
@@ -37,6 +40,7 @@ class AgentRequest:
     env_kwargs: dict[str, Any]
     spaces: tuple[gym.Space[Any], gym.Space[Any]] | None = None
     interface: EnvInterface | None = None
+    trusted: bool = False
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,9 @@ class MPCParts:
     instead of stepping ``dynamics`` and ``cost`` (the same function, faster).
     ``blocked_rollout``: that rollout splits its samples over torch's threads itself
     (:func:`smppi_gym.parallel.map_blocks`), so the agent runs the rest of each act on one
-    (:func:`smppi_gym.parallel.one_torch_thread`)."""
+    (:func:`smppi_gym.parallel.one_torch_thread`). ``rollout_memory``: what the model holds per
+    sample during one command, for the controller's memory estimate (default: a model stepped
+    per plan step; see :class:`smppi_gym.control.controllers.RolloutMemory`)."""
 
     task: MPCTask
     dynamics: Callable[..., Any]
@@ -72,6 +78,7 @@ class MPCParts:
     learner: OnlineLearner | None = None
     rollout: Callable[..., Any] | None = None
     blocked_rollout: bool = False
+    rollout_memory: RolloutMemory | None = None
 
 
 EpisodeScorer = Callable[[Any], dict[str, float]]
