@@ -377,7 +377,9 @@ def _add_kart_study(sub: Any) -> None:
             "See docs/kart_study.md."
         ),
     )
-    k.add_argument("--scenario", default="validation", choices=["validation", "appendix"])
+    k.add_argument(
+        "--scenario", default="validation", choices=["validation", "appendix", "rain", "low"]
+    )
     k.add_argument("--methods", nargs="+", help="agent presets (default: all eight)")
     k.add_argument(
         "--models",

@@ -14,6 +14,9 @@ control, and it collects data for the learned model.
   command is the plan ``speed_preview`` s ahead (the PI loop lags).
 - **Friction-blind** (``friction_aware=False``): the same driver planning with one friction
   (``blind_mu``, default 1.0) everywhere.
+- **A change of friction** (the scenario's ``friction_change``): the friction-aware driver plans
+  once per profile and drives on the plan of the friction in force, ``info["friction_profile"]``
+  (the env's truth: it is the friction-aware baseline, an oracle of the road).
 
 It works from the default ``paper`` observation ``[v_x, v_y, r, X, Y, psi]`` and the track's
 exact projection (the env's numba copy), keeping its own s hint; ``act(obs, info)`` drops the hint
@@ -35,6 +38,7 @@ from numpy.typing import NDArray
 
 from smppi_gym.agents.base import check_observation
 from smppi_gym.envs.kart.env import TrackGeometry
+from smppi_gym.envs.kart.scenario import FrictionChange
 from smppi_gym.envs.kart.track import Course, FrictionProfile, friction_profile
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
@@ -58,6 +62,8 @@ class ReferenceDriver:
         preview: s (time) ahead for the curvature feed-forward.
         speed_preview: s ahead for the speed command.
         resolution: m, the speed plan's table step.
+        friction_change: the scenario's change of friction (``None``: none); the driver follows
+            ``info["friction_profile"]`` between the plans of ``friction`` and of the change.
     """
 
     def __init__(
@@ -78,6 +84,7 @@ class ReferenceDriver:
         preview: float = 0.3,
         speed_preview: float = 0.6,
         resolution: float = 0.5,
+        friction_change: FrictionChange | None = None,
     ) -> None:
         if not (math.isfinite(v_max) and v_max > 0.0):
             raise ValueError(f"v_max must be finite and > 0, got {v_max}")
@@ -97,13 +104,18 @@ class ReferenceDriver:
         )
         self.preview, self.speed_preview = preview, speed_preview
         self.name = "reference_driver" if friction_aware else "reference_driver_blind"
-        plan_friction = (
-            self.friction
-            if friction_aware
-            else FrictionProfile((blind_mu,) * 6, blind_mu, f"blind mu={blind_mu}")
-        )
+        if friction_change is not None and not isinstance(friction_change, FrictionChange):
+            raise TypeError(
+                f"friction_change must be a FrictionChange or None, got {friction_change!r}"
+            )
+        self.friction_change = friction_change
+        profiles = [self.friction]
+        if friction_change is not None:
+            profiles.append(friction_change.friction)
+        if not friction_aware:
+            blind = FrictionProfile((blind_mu,) * 6, blind_mu, f"blind mu={blind_mu}")
+            profiles = [blind] * len(profiles)
         self.geometry = TrackGeometry(track, self.friction)
-        self._plan_geometry = TrackGeometry(track, plan_friction)
         p = self.params
         self._wheelbase = p.wheelbase
         # Understeer gradient of the linear single-track model (rad per m/s^2 of lateral accel).
@@ -113,11 +125,22 @@ class ReferenceDriver:
             * (p.l_r / p.cornering_stiffness_front - p.l_f / p.cornering_stiffness_rear)
         )
         self.resolution = resolution
-        self.plan_s, self.plan_v = self._speed_plan()
+        # One (s, v) speed plan per friction profile, indexed as info["friction_profile"].
+        self.plans = tuple(self._speed_plan(TrackGeometry(track, p)) for p in profiles)
+        self.profile = 0
         self._s_hint: float | None = None
 
-    def _speed_plan(self) -> tuple[FloatArray, FloatArray]:
-        g = self._plan_geometry
+    @property
+    def plan_s(self) -> FloatArray:
+        """s (m) of the speed plan in force."""
+        return self.plans[self.profile][0]
+
+    @property
+    def plan_v(self) -> FloatArray:
+        """The speed plan in force (m/s) at :attr:`plan_s`."""
+        return self.plans[self.profile][1]
+
+    def _speed_plan(self, g: TrackGeometry) -> tuple[FloatArray, FloatArray]:
         gravity = self.params.gravity
         if g.open_area:
             return np.zeros(1), np.full(1, self.v_max)
@@ -151,14 +174,24 @@ class ReferenceDriver:
         )
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget the s hint (the driver is deterministic; ``seed`` is unused)."""
+        """Forget the s hint and go back to the first friction's plan (the driver is
+        deterministic; ``seed`` is unused)."""
         self._s_hint = None
+        self.profile = 0
 
     def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
         """``[steering-wheel angle (rad), desired speed (m/s)]`` for a ``paper`` observation."""
         v_x, _, r, x, y, psi = check_observation(obs, (6,), self.name)
         if info is not None and info.get("off_track"):
             self._s_hint = None
+        if info is not None and "friction_profile" in info:
+            profile = int(info["friction_profile"])
+            if not 0 <= profile < len(self.plans):
+                raise ValueError(
+                    f"{self.name}: info['friction_profile'] must lie in [0, "
+                    f"{len(self.plans) - 1}] (the profiles it was built with), got {profile}"
+                )
+            self.profile = profile
         if info is not None and "s" in info:
             hint: float | None = float(info["s"])
         else:

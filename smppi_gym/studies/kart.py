@@ -47,9 +47,14 @@ MPC_METHODS = (
 BASELINES = ("sac", "reference_driver")
 METHODS = MPC_METHODS + BASELINES
 MODELS = ("learned", "oracle")
-STUDY_PRESETS = {"validation": "kart_study", "appendix": "kart_study_appendix"}
+STUDY_PRESETS = {
+    "validation": "kart_study",
+    "appendix": "kart_study_appendix",
+    "rain": "kart_rain",
+    "low": "kart_low",
+}
 TUNING_PRESET = "kart_tuning"
-V_REF = {"validation": 40.0 / 3.6, "appendix": 60.0 / 3.6}
+V_REF = {"validation": 40.0 / 3.6, "appendix": 60.0 / 3.6, "rain": 40.0 / 3.6, "low": 40.0 / 3.6}
 """The reference speed (m/s) of each scenario: the cost's v_ref, the MPC's initial action and
 prior mean, and the reference driver's v_max."""
 ORACLE_SAMPLES = 2000
@@ -124,9 +129,10 @@ def is_mpc(method: str) -> bool:
 def study_preset(
     scenario: str, size: StudySize, seeds: Sequence[int] | None = None, *, tuning: bool = False
 ) -> EnvPreset:
-    """The env preset the study runs: ``envs/kart_study.toml`` (or ``_appendix``, or with
-    ``tuning`` ``envs/kart_tuning.toml``) with ``size``'s laps and steps (the env's own step
-    limit follows) and ``seeds`` (default: the preset's reporting or tuning seeds)."""
+    """The env preset the study runs: ``envs/kart_study.toml`` (or ``_appendix``,
+    ``kart_rain.toml``, ``kart_low.toml``, or with ``tuning`` ``envs/kart_tuning.toml``) with
+    ``size``'s laps and steps (the env's own step limit follows) and ``seeds`` (default: the
+    preset's reporting or tuning seeds)."""
     if scenario not in STUDY_PRESETS:
         raise ValueError(f"scenario must be one of {list(STUDY_PRESETS)}, got {scenario!r}")
     if size.laps < 1:

@@ -199,6 +199,7 @@ def build_reference_driver(request: AgentRequest) -> Any:
         friction_aware=bool(table.get("friction_aware", True)),
         v_max=float(table.get("v_max", 40.0 / 3.6)),
         params=scenario.params,
+        friction_change=scenario.friction_change,
         **dict(table.get("kwargs", {})),
     )
     driver.name = name

@@ -3,10 +3,11 @@
 :class:`KartCore` is what :class:`~smppi_gym.envs.kart.env.KartTrackEnv` (N = 1, plus corner
 timing and rendering) and :class:`~smppi_gym.envs.kart.vector.KartTrackVectorEnv` (N cars, plus
 autoreset) share, as gymnasium's ``phys2d`` and f1tenth_gym's simulator do: the plant step, the
-projection onto the centre line, the reward, the off-track rule, lap counting, friction zones, the
-three observation modes and the info values. The per-car work runs in numba kernels (one call
-per step for the physics and the reward, one for the laps, one each for observations and infos),
-so one car costs about what it did when the single env had its own scalar code.
+projection onto the centre line, the reward, the off-track rule, lap counting, friction zones (and
+the scenario's change of friction from a given lap on), the observation modes and the info
+values. The per-car work runs in numba kernels (one call per step for the physics and the reward,
+one for the laps, one each for observations and infos), so one car costs about what it did when
+the single env had its own scalar code.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ INFO_FIELDS: tuple[tuple[str, type], ...] = (
     ("resets", int),
     ("progress", float),
     ("time", float),
+    ("friction_profile", int),
 )
 """The scalar info keys, in the column order of :func:`info_table`, with their Python types."""
 _INFO_DTYPES = {int: np.int64, float: np.float64, bool: np.bool_}
@@ -193,7 +195,8 @@ def observe(
     lookahead: FloatArray,
     out: NDArray[np.float32],
 ) -> None:
-    """Observation ``mode`` (index into ``OBSERVATION_MODES``) of each car into ``out``."""
+    """Observation ``mode`` (index into ``OBSERVATION_MODES``) of each car into ``out``;
+    ``zone_mu`` ``(N, 7)`` is each car's friction by zone id (the profile in force)."""
     m = lookahead.shape[0]
     feats = np.empty(2 * m)
     for k in range(states.shape[0]):
@@ -203,13 +206,13 @@ def observe(
             out[k, 0], out[k, 1], out[k, 2] = x[3], x[4], x[5]
             out[k, 3], out[k, 4], out[k, 5] = x[0], x[1], psi
             if mode == 3:  # paper_mu: then the road friction ahead
-                features_into(proj[k, 0], g, zones, zone_mu, length, lookahead, feats)
+                features_into(proj[k, 0], g, zones, zone_mu[k], length, lookahead, feats)
                 out[k, 6:] = feats[m:]
         elif mode == 2:  # full: the plant state, psi wrapped
             out[k, :] = x
             out[k, 2] = psi
         else:  # track
-            features_into(proj[k, 0], g, zones, zone_mu, length, lookahead, feats)
+            features_into(proj[k, 0], g, zones, zone_mu[k], length, lookahead, feats)
             out[k, 0] = proj[k, 1]
             out[k, 1] = wrap_angle(psi - proj[k, 2])
             out[k, 2], out[k, 3], out[k, 4] = x[3], x[4], x[5]
@@ -230,21 +233,25 @@ def info_table(
     resets: NDArray[np.int64],
     off: BoolArray,
     steps: NDArray[np.int64],
+    profile: NDArray[np.int64],
     length: float,
     dt: float,
 ) -> FloatArray:
-    """The scalar infos of each car, ``(N, len(INFO_FIELDS))`` in that column order."""
+    """The scalar infos of each car, ``(N, len(INFO_FIELDS))`` in that column order;
+    ``zone_mu`` ``(N, 7)`` is each car's friction by zone id, ``profile`` ``(N,)`` the index of
+    that profile."""
     n = states.shape[0]
-    out = np.empty((n, 12))
+    out = np.empty((n, 13))
     for k in range(n):
         x = states[k]
         out[k, 0], out[k, 1] = proj[k, 0], proj[k, 1]
-        out[k, 2] = zone_mu[zone[k]]
+        out[k, 2] = zone_mu[k, zone[k]]
         out[k, 3] = slip_angle(x[3], x[4])
         out[k, 4], out[k, 5] = x[8], x[6]
         out[k, 6], out[k, 7], out[k, 8], out[k, 9] = laps[k], zone[k], off[k], resets[k]
         out[k, 10] = laps[k] * length + lap_progress[k]
         out[k, 11] = steps[k] * dt
+        out[k, 12] = profile[k]
     return out
 
 
@@ -287,6 +294,12 @@ class KartCore:
     distance), ``zone``, ``lap_progress`` (m), ``laps``, ``resets``, ``steps``, ``off``,
     ``prev_action`` ``(N, 2)`` (action-space units). ``states`` and ``proj`` are replaced, not
     written into, so a reference taken earlier (``StepRecord.arrived``) keeps its values.
+
+    The friction in force is a function of the completed laps (:meth:`profile`): a car drives on
+    the scenario's ``friction_change`` once it has completed ``lap - 1`` laps, so the change
+    holds through off-track resets (completed laps stay) and a new episode starts on the first
+    profile. A step uses the friction under the car at its start, so the step that crosses the
+    line into lap N is still driven on the old profile and the next one on the new.
     """
 
     def __init__(
@@ -301,6 +314,10 @@ class KartCore:
         self.scenario = scenario
         self.num_cars = n = int(num_cars)
         self.geometry = TrackGeometry(scenario.course, scenario.friction)
+        # Friction by (profile, zone id): row 0 the scenario's, row 1 its change's (if any).
+        self._zone_mu = np.array([p.zone_mu() for p in scenario.profiles], dtype=np.float64)
+        change = scenario.friction_change
+        self._change_laps = change.laps_done if change is not None else -1
         self.observation_mode = observation
         self._mode = OBSERVATION_MODES.index(observation)
         self.normalize_actions = bool(normalize_actions)
@@ -375,6 +392,16 @@ class KartCore:
 
     # ---- stepping ---------------------------------------------------------------------------
 
+    def profile(self) -> NDArray[np.int64]:
+        """``(N,)`` index into ``scenario.profiles`` of each car's friction in force."""
+        if self._change_laps < 0:
+            return np.zeros(self.num_cars, dtype=np.int64)
+        return (self.laps >= self._change_laps).astype(np.int64)
+
+    def zone_mu(self) -> FloatArray:
+        """``(N, 7)`` each car's friction by zone id ``[base, C1..C6]`` (the profile in force)."""
+        return self._zone_mu[self.profile()]
+
     def physical(self, actions: FloatArray) -> FloatArray:
         """Finite ``actions`` ``(N, 2)`` clipped to the action Box, in physical units."""
         return physical_batch(actions, self.normalize_actions, self._low, self._high)
@@ -389,7 +416,7 @@ class KartCore:
             self.normalize_actions,
             self._low,
             self._high,
-            g.zone_mu[self.zone],
+            self._zone_mu[self.profile(), self.zone],
             self._packed,
             g.table,
             g.length,
@@ -428,7 +455,7 @@ class KartCore:
             self.prev_action,
             g.table,
             g.zones,
-            g.zone_mu,
+            self.zone_mu(),
             g.length,
             self._lookahead,
             out,
@@ -441,12 +468,13 @@ class KartCore:
             self.states,
             self.proj,
             self.zone,
-            g.zone_mu,
+            self.zone_mu(),
             self.laps,
             self.lap_progress,
             self.resets,
             self.off,
             self.steps,
+            self.profile(),
             g.length,
             self.dt,
         )

@@ -56,9 +56,10 @@ wrapped), ``s`` (m), ``lateral`` (m, + left), ``mu`` (friction under the car), `
 ``-atan2(v_y, max(|v_x|, 0.5))``: the cost's 0.5 m/s floor, so a car at rest reads 0), ``gear``,
 ``road_wheel_angle`` (rad), ``lap`` (laps completed), ``corner`` (the friction zone under the car: 0
 none, 1..6), ``off_track`` (this step left the track), ``resets`` (off-track resets so far),
-``progress`` (m counted towards the laps, see below), ``time`` (s). After the episode
-terminates, ``info["episode_summary"]`` holds
-:meth:`KartTrackEnv.episode_summary` (also callable at any time, e.g. after a truncation).
+``progress`` (m counted towards the laps, see below), ``time`` (s), ``friction_profile`` (the
+friction in force: 0 the scenario's, 1 that of ``friction_change`` once it applies). After the
+episode terminates, ``info["episode_summary"]`` holds :meth:`KartTrackEnv.episode_summary` (also
+callable at any time, e.g. after a truncation).
 
 ## Rewards
 
@@ -109,13 +110,23 @@ from ``self.np_random``.
 ``gymnasium.make("smppi_gym/KartTrack-v0", scenario="validation", mu=None, corner_mu=None,
 base_mu=None, direction="ccw", observation="paper", normalize_actions=False, n_laps=5,
 off_track="reset", open_area=False, render_mode=None, render_backend="auto", params=VehicleParams(),
-start_noise=0.0)``
+start_noise=0.0, friction_change=None)``
 
 - ``scenario``, ``mu``, ``corner_mu``, ``base_mu``: the friction, by
   :func:`~smppi_gym.envs.kart.track.friction_profile` (``ValueError`` naming the valid choices);
   every friction must lie in ``[params.mu_min, params.mu_max]`` (0.05 .. 2), the car model's
   range. ``scenario`` may instead be a :class:`~smppi_gym.envs.kart.scenario.KartScenario`
   (then without the world arguments); ``env.scenario`` holds the one in use.
+- ``friction_change`` (not in the paper): ``None``, or a second friction from the start of a lap
+  on, ``{"lap": N, "scenario": ..., "mu" | "corner_mu", "base_mu": ...}`` (the friction keys as
+  above, ``scenario`` defaulting to ``"custom"``; 2 <= N <= ``n_laps``; the circuit only). The car
+  drives on it once it has completed N - 1 laps: the step after the line crossing that starts
+  lap N is the first on it, the change holds through off-track resets (the car put back at the
+  start stays on the new friction; completed laps stay) and ``reset()`` starts the next episode
+  on the first friction. The observations' friction features, ``info["mu"]`` and
+  ``info["friction_profile"]`` follow it; the episode summary's ``friction_change_time`` is the
+  time lap N started. Bad values raise ``ValueError``/``TypeError`` naming the field
+  (``friction_change.lap``, ``friction_change.corner_mu[2]``, ...).
 - ``normalize_actions``, ``open_area``: ``bool`` only (``TypeError`` for ``"false"``, ``0``...).
 - ``direction``: ``"ccw"`` or ``"cw"`` (the paper collects data both ways).
 - ``open_area=True``: a flat :class:`~smppi_gym.envs.kart.track.Skidpad` with no boundaries and
@@ -139,7 +150,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -152,7 +163,12 @@ from smppi_gym.envs.kart.geometry import HINT_WINDOW, TrackGeometry
 from smppi_gym.envs.kart.laps import EpisodeTiming, Traversal, summarize
 from smppi_gym.envs.kart.render import RENDER_BACKENDS, make_renderer, resolve_render_backend
 from smppi_gym.envs.kart.render_numpy import frame_extent, plot_trajectories
-from smppi_gym.envs.kart.scenario import KartScenario, ScenarioAttributes, scenario_argument
+from smppi_gym.envs.kart.scenario import (
+    FrictionChange,
+    KartScenario,
+    ScenarioAttributes,
+    scenario_argument,
+)
 from smppi_gym.envs.kart.spaces import (
     LOOKAHEAD,
     action_space,
@@ -201,6 +217,7 @@ class KartTrackEnv(ScenarioAttributes, gym.Env[np.ndarray, np.ndarray]):
         render_backend: Literal["auto", "highway", "numpy"] = "auto",
         params: VehicleParams | None = None,
         start_noise: float = 0.0,
+        friction_change: Mapping[str, Any] | FrictionChange | None = None,
     ) -> None:
         check_episode_options(observation, off_track, n_laps, start_noise, normalize_actions)
         check_choice("render_backend", render_backend, RENDER_BACKENDS)
@@ -214,7 +231,9 @@ class KartTrackEnv(ScenarioAttributes, gym.Env[np.ndarray, np.ndarray]):
             direction=direction,
             open_area=open_area,
             params=params,
+            friction_change=friction_change,
         )
+        self.scenario.check_laps(int(n_laps))
         self.core = KartCore(self.scenario, 1, observation, normalize_actions, n_laps, off_track)
         self.geometry = self.core.geometry
         self.observation_mode = observation
@@ -230,7 +249,8 @@ class KartTrackEnv(ScenarioAttributes, gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = observation_space(
             observation, self.params, self.geometry, self.normalize_actions
         )
-        self.timing = EpisodeTiming(self.geometry, self.dt)
+        change = self.scenario.friction_change
+        self.timing = EpisodeTiming(self.geometry, self.dt, None if change is None else change.lap)
         self._path: deque[tuple[float, float]] = deque(maxlen=400)
         self._renderer: Any = None
         self._new_episode()

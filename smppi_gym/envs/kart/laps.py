@@ -2,7 +2,9 @@
 
 The rules (see :mod:`smppi_gym.envs.kart.env`): a lap completes when the progress since the lap's
 start reaches the track length; a corner *traversal* is entering a friction zone at its start and
-leaving it forward at its end; lap and corner times are interpolated linearly inside the step.
+leaving it forward at its end; lap and corner times are interpolated linearly inside the step. With
+a change of friction from lap N on, the time lap N started (the line crossing that completed lap
+N - 1) is recorded as ``friction_change_time``.
 """
 
 from __future__ import annotations
@@ -93,16 +95,19 @@ def summarize(
 
 
 class EpisodeTiming:
-    """Lap times, corner traversals, the largest slip and the off-track events of one car.
+    """Lap times, corner traversals, the largest slip, the off-track events of one car and the
+    time its friction changed.
 
     Args:
         geometry: the course's :class:`TrackGeometry`.
         dt: control step (s).
+        change_lap: the lap (from 1) whose start switches the friction, ``None``: no change.
     """
 
-    def __init__(self, geometry: TrackGeometry, dt: float) -> None:
+    def __init__(self, geometry: TrackGeometry, dt: float, change_lap: int | None = None) -> None:
         self.geometry = geometry
         self.dt = dt
+        self.change_lap = change_lap
         self.start(0)
 
     def start(self, zone: int) -> None:
@@ -111,6 +116,7 @@ class EpisodeTiming:
         self.traversals: list[Traversal] = []
         self.off_track_events: list[dict[str, float]] = []
         self.max_slip = 0.0
+        self.friction_change_time: float | None = None
         self.restart_lap(zone, 0.0)
 
     def restart_lap(self, zone: int, time: float) -> None:
@@ -151,6 +157,8 @@ class EpisodeTiming:
             t_line = t_prev + frac * self.dt
             self.lap_times.append(t_line - self._lap_start)
             self._lap_start = t_line
+            if self.change_lap is not None and len(self.lap_times) == self.change_lap - 1:
+                self.friction_change_time = t_line
 
     def _corners(
         self,
@@ -190,7 +198,9 @@ class EpisodeTiming:
                 self._trav = [t_prev + min(max(frac, 0.0), 1.0) * self.dt, speed, slip]
 
     def summary(self, laps: int, resets: int, time: float) -> dict[str, Any]:
-        """:func:`summarize` of the episode so far, with the ``off_track_events``."""
+        """:func:`summarize` of the episode so far, with the ``off_track_events`` and the
+        ``friction_change_time`` (s; ``None`` without a change or before it)."""
         out = summarize(laps, self.lap_times, self.traversals, resets, self.max_slip, time)
         out["off_track_events"] = [dict(e) for e in self.off_track_events]
+        out["friction_change_time"] = self.friction_change_time
         return out

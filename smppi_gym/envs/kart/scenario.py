@@ -1,9 +1,10 @@
 """The physical world of one KartTrack run, built once from the env's keyword arguments.
 
-A :class:`KartScenario` is the course (the circuit or the flat open area), its friction profile
-and the vehicle parameters. The env, the vector env, the agent factory, the reference driver, the
-oracle model and the figures all take this one value, so nothing builds a throwaway env to fish
-these back out.
+A :class:`KartScenario` is the course (the circuit or the flat open area), its friction profile,
+an optional change of friction from the start of a given lap (:class:`FrictionChange`, not in the
+paper) and the vehicle parameters. The env, the vector env, the agent factory, the reference
+driver, the oracle model and the figures all take this one value, so nothing builds a throwaway
+env to fish these back out.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from smppi_gym.envs.kart.checks import check_bool, check_choice, check_real
+from smppi_gym.envs.kart.checks import check_bool, check_choice, check_count, check_real
 from smppi_gym.envs.kart.track import (
     SCENARIOS,
     Course,
@@ -26,17 +27,60 @@ from smppi_gym.envs.kart.track import (
 )
 from smppi_gym.envs.kart.vehicle import VehicleParams
 
-SCENARIO_KEYS = ("scenario", "mu", "corner_mu", "base_mu", "direction", "open_area", "params")
+SCENARIO_KEYS = (
+    "scenario",
+    "mu",
+    "corner_mu",
+    "base_mu",
+    "direction",
+    "open_area",
+    "params",
+    "friction_change",
+)
 """The env keyword arguments that describe the world (the others describe the episode)."""
+FRICTION_CHANGE_KEYS = ("lap", "scenario", "mu", "corner_mu", "base_mu")
+"""The keys of the ``friction_change`` env argument (a mapping)."""
+
+
+@dataclass(frozen=True)
+class FrictionChange:
+    """A second friction profile in force from the start of lap ``lap`` (counted from 1) to the
+    end of the episode (not in the paper).
+
+    The switch is a function of the laps completed: the car drives on ``friction`` once it has
+    completed ``lap - 1`` laps, so an off-track reset (which keeps the completed laps) leaves it
+    in the new friction, and a new episode starts in the first one again.
+
+    Attributes:
+        lap: the first lap (>= 2) driven on ``friction``.
+        friction: the profile in force from then on.
+    """
+
+    lap: int
+    friction: FrictionProfile
+
+    def __post_init__(self) -> None:
+        check_count("friction_change.lap", self.lap, minimum=2)
+        if not isinstance(self.friction, FrictionProfile):
+            raise TypeError(
+                f"friction_change.friction must be a FrictionProfile, got {self.friction!r}"
+            )
+
+    @property
+    def laps_done(self) -> int:
+        """Completed laps from which :attr:`friction` is in force (``lap - 1``)."""
+        return self.lap - 1
 
 
 @dataclass(frozen=True)
 class KartScenario:
-    """Course, friction and plant of a KartTrack run (see :func:`make_scenario`)."""
+    """Course, friction (and its optional change) and plant of a KartTrack run (see
+    :func:`make_scenario`)."""
 
     course: Course
     friction: FrictionProfile
     params: VehicleParams
+    friction_change: FrictionChange | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.course, Track | Skidpad):
@@ -48,16 +92,47 @@ class KartScenario:
         if not isinstance(self.params, VehicleParams):
             raise TypeError(f"params must be a VehicleParams, got {self.params!r}")
         check_friction_range(self.friction, self.params)
+        change = self.friction_change
+        if change is not None:
+            if not isinstance(change, FrictionChange):
+                raise TypeError(f"friction_change must be a FrictionChange or None, got {change!r}")
+            if self.open_area:
+                raise ValueError("friction_change applies to the circuit, not to open_area=True")
+            check_friction_range(change.friction, self.params, "friction_change.")
 
     @property
     def open_area(self) -> bool:
         return isinstance(self.course, Skidpad)
 
+    @property
+    def profiles(self) -> tuple[FrictionProfile, ...]:
+        """The friction profiles by index: ``friction`` (0), then the change's (1) if any."""
+        change = self.friction_change
+        return (self.friction,) if change is None else (self.friction, change.friction)
 
-def check_friction_range(friction: FrictionProfile, params: VehicleParams) -> None:
+    def profile_index(self, laps_done: int) -> int:
+        """Index into :attr:`profiles` of the friction in force after ``laps_done`` laps."""
+        change = self.friction_change
+        return int(change is not None and laps_done >= change.laps_done)
+
+    def check_laps(self, n_laps: int) -> None:
+        """``ValueError`` when the friction change's lap lies beyond the episode's ``n_laps``
+        (the change would never happen)."""
+        change = self.friction_change
+        if change is not None and change.lap > n_laps:
+            raise ValueError(
+                f"friction_change.lap must lie in [2, n_laps = {n_laps}] (the change would "
+                f"never happen), got {change.lap}"
+            )
+
+
+def check_friction_range(
+    friction: FrictionProfile, params: VehicleParams, prefix: str = ""
+) -> None:
     """``ValueError`` naming the field (``mu`` of a uniform profile, else ``base_mu`` or
-    ``corner_mu[i]``) unless every friction lies in ``[params.mu_min, params.mu_max]``: the car
-    model clips mu to that range, so a value outside it would be reported but not driven on."""
+    ``corner_mu[i]``, after ``prefix``) unless every friction lies in ``[params.mu_min,
+    params.mu_max]``: the car model clips mu to that range, so a value outside it would be
+    reported but not driven on."""
     lo, hi = params.mu_min, params.mu_max
     uniform = friction.name == "uniform"
     fields = [("base_mu", friction.base_mu)]
@@ -65,9 +140,58 @@ def check_friction_range(friction: FrictionProfile, params: VehicleParams) -> No
     for name, mu in fields:
         if not lo <= mu <= hi:
             raise ValueError(
-                f"{'mu' if uniform else name} must lie in [{lo}, {hi}] (VehicleParams.mu_min .. "
-                f"mu_max, the range the car model covers), got {mu}"
+                f"{prefix}{'mu' if uniform else name} must lie in [{lo}, {hi}] "
+                f"(VehicleParams.mu_min .. mu_max, the range the car model covers), got {mu}"
             )
+
+
+def _check_corner_mu(name: str, corner_mu: Any) -> None:
+    if isinstance(corner_mu, str | bytes) or not isinstance(corner_mu, Sequence | np.ndarray):
+        raise TypeError(f"{name} must be a sequence of 6 numbers, got {corner_mu!r}")
+    for i, value in enumerate(corner_mu):
+        check_real(f"{name}[{i}]", value)
+
+
+def friction_change_argument(value: Any) -> FrictionChange | None:
+    """The env argument ``friction_change``: ``None``, a :class:`FrictionChange`, or a mapping
+    ``{"lap": N, "scenario": ..., "mu" | "corner_mu" | "base_mu": ...}`` whose friction keys
+    are those of :func:`~smppi_gym.envs.kart.track.friction_profile` (``scenario`` defaults to
+    ``"custom"``). ``TypeError``/``ValueError`` naming the field on bad input."""
+    if value is None or isinstance(value, FrictionChange):
+        return value
+    if not isinstance(value, Mapping):
+        raise TypeError(
+            "friction_change must be a mapping {lap, scenario, mu | corner_mu, base_mu} or "
+            f"None, got {value!r}"
+        )
+    unknown = sorted(set(value) - set(FRICTION_CHANGE_KEYS))
+    if unknown:
+        raise ValueError(
+            f"friction_change has unknown keys {unknown}; valid: {list(FRICTION_CHANGE_KEYS)}"
+        )
+    if "lap" not in value:
+        raise ValueError("friction_change needs 'lap': the first lap (>= 2) on the new friction")
+    lap = check_count("friction_change.lap", value["lap"], minimum=2)
+    scenario = value.get("scenario", "custom")
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
+        raise ValueError(
+            f"friction_change.scenario must be one of {', '.join(SCENARIOS)}; got {scenario!r}"
+        )
+    for key in ("mu", "base_mu"):
+        if value.get(key) is not None:
+            check_real(f"friction_change.{key}", value[key])
+    if value.get("corner_mu") is not None:
+        _check_corner_mu("friction_change.corner_mu", value["corner_mu"])
+    try:
+        friction = friction_profile(
+            scenario,
+            mu=value.get("mu"),
+            corner_mu=value.get("corner_mu"),
+            base_mu=value.get("base_mu"),
+        )
+    except ValueError as err:
+        raise ValueError(f"friction_change: {err}") from err
+    return FrictionChange(lap, friction)
 
 
 def make_course(
@@ -87,10 +211,7 @@ def make_course(
         if value is not None:
             check_real(name, value)
     if corner_mu is not None:
-        if isinstance(corner_mu, str | bytes) or not isinstance(corner_mu, Sequence | np.ndarray):
-            raise TypeError(f"corner_mu must be a sequence of 6 numbers, got {corner_mu!r}")
-        for i, value in enumerate(corner_mu):
-            check_real(f"corner_mu[{i}]", value)
+        _check_corner_mu("corner_mu", corner_mu)
     if check_bool("open_area", open_area):
         if corner_mu is not None or base_mu is not None:
             raise ValueError("open_area=True has one friction: pass mu=, not corner_mu/base_mu")
@@ -108,13 +229,16 @@ def make_scenario(
     direction: str = "ccw",
     open_area: bool = False,
     params: VehicleParams | None = None,
+    friction_change: Mapping[str, Any] | FrictionChange | None = None,
 ) -> KartScenario:
     """The scenario for the env arguments of the same names (``ValueError``/``TypeError`` naming
-    the field on bad input, friction outside ``[params.mu_min, params.mu_max]`` included)."""
+    the field on bad input, friction outside ``[params.mu_min, params.mu_max]`` included;
+    ``friction_change`` as :func:`friction_change_argument` reads it)."""
     if params is not None and not isinstance(params, VehicleParams):
         raise TypeError(f"params must be a VehicleParams or None, got {params!r}")
     course, friction = make_course(scenario, mu, corner_mu, base_mu, direction, open_area)
-    return KartScenario(course, friction, params if params is not None else VehicleParams())
+    change = friction_change_argument(friction_change)
+    return KartScenario(course, friction, params if params is not None else VehicleParams(), change)
 
 
 def scenario_from_env_kwargs(env_kwargs: Mapping[str, Any]) -> KartScenario:
@@ -157,3 +281,7 @@ class ScenarioAttributes:
     @property
     def open_area(self) -> bool:
         return self.scenario.open_area
+
+    @property
+    def friction_change(self) -> FrictionChange | None:
+        return self.scenario.friction_change

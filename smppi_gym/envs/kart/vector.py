@@ -16,13 +16,14 @@ are not episode ends: they happen inside the step, as in the single env.
 
 ``infos`` is a dict of arrays with one entry per car (no ``_key`` masks, as every key is present
 for every car): ``s``, ``lateral``, ``mu``, ``slip_angle``, ``gear``, ``road_wheel_angle``,
-``lap``, ``corner``, ``off_track``, ``resets``, ``progress``, ``time`` and ``state`` ``(N, 10)``.
+``lap``, ``corner``, ``off_track``, ``resets``, ``progress``, ``time``, ``friction_profile`` and
+``state`` ``(N, 10)``. A ``friction_change`` applies to each car by its own completed laps.
 Corner timing and the episode summary are the single env's only; rendering is not offered.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -32,7 +33,12 @@ from gymnasium.vector.utils import batch_space
 
 from smppi_gym.envs.kart.checks import check_count, check_episode_options
 from smppi_gym.envs.kart.core import KartCore
-from smppi_gym.envs.kart.scenario import KartScenario, ScenarioAttributes, scenario_argument
+from smppi_gym.envs.kart.scenario import (
+    FrictionChange,
+    KartScenario,
+    ScenarioAttributes,
+    scenario_argument,
+)
 from smppi_gym.envs.kart.spaces import (
     RESET_OPTIONS,
     action_space,
@@ -65,6 +71,7 @@ class KartTrackVectorEnv(ScenarioAttributes, VectorEnv):
         start_noise: float = 0.0,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        friction_change: Mapping[str, Any] | FrictionChange | None = None,
     ) -> None:
         n = check_count("num_envs", num_envs)
         check_episode_options(observation, off_track, n_laps, start_noise, normalize_actions)
@@ -80,7 +87,9 @@ class KartTrackVectorEnv(ScenarioAttributes, VectorEnv):
             direction=direction,
             open_area=open_area,
             params=params,
+            friction_change=friction_change,
         )
+        self.scenario.check_laps(int(n_laps))
         self.num_envs = n
         self.core = KartCore(self.scenario, n, observation, normalize_actions, n_laps, off_track)
         self.geometry = self.core.geometry
