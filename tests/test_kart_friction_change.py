@@ -201,7 +201,6 @@ def test_bad_friction_change_raises_naming_the_field(change, error, match):
 
 def test_friction_change_is_for_the_circuit_only():
     with pytest.raises(ValueError, match="open_area"):
-        KartTrackEnv(open_area=True, mu=0.8, friction_change={"lap": 2, "scenario": "uniform",
-                                                              "mu": 0.5})  # fmt: skip
+        KartTrackEnv(open_area=True, mu=0.8, friction_change={"lap": 2, **WET})
     change = FrictionChange(2, friction_profile("uniform", mu=0.5))
     assert KartTrackEnv(n_laps=2, friction_change=change).friction_change is change

@@ -214,7 +214,7 @@ def test_model_options_choose_the_weights_and_reject_what_does_not_apply(tmp_pat
         )
 
 
-@pytest.mark.parametrize("name", ["smppi_mu", "mppi_mu"])
+@pytest.mark.parametrize("name", ["smppi_mu", "mppi_mu", "smppi_mu_low", "mppi_mu_low"])
 def test_friction_aware_presets_plan_from_the_friction_ahead(name):
     """The ``_mu`` presets load the friction-aware weights (their JSON says so), plan from the
     ``paper_mu`` observation, and the planning state ends in its four friction values and a zero

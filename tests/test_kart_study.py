@@ -85,6 +85,18 @@ def test_appendix_sets_v_ref_on_cost_initial_action_and_driver():
         study.agent_updates("mppi", "analytic", "validation", study.StudySize())
 
 
+def test_rain_and_low_scenarios_run_their_presets_at_the_validation_speed():
+    for scenario, preset in (("rain", "kart_rain"), ("low", "kart_low")):
+        _, specs = _full_specs(scenario)
+        kwargs = study.load_env_preset(preset).kwargs
+        for s in specs:
+            assert s.env_kwargs["n_laps"] == 5 and s.env_kwargs["scenario"] == kwargs["scenario"]
+            assert s.env_kwargs.get("friction_change") == kwargs.get("friction_change")
+        driver = study.agent_updates("reference_driver", "none", scenario, study.StudySize())
+        assert driver == {"v_max": pytest.approx(40.0 / 3.6)}
+    assert _full_specs("rain")[1][0].env_kwargs["friction_change"]["lap"] == 3
+
+
 def test_compile_oracle_compiles_the_oracle_rows_twin_and_nothing_else():
     from smppi_gym.agents.factory import make_agent_from_table
     from smppi_gym.runner.specs import agent_table

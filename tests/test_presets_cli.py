@@ -23,11 +23,13 @@ ROOT = Path(__file__).resolve().parent.parent
 AGENT_PRESETS = [
     *("mppi", "mppi_action_cost", "mppi_sgf_control", "mppi_sgf_noise", "mppi_mu"),
     *("smppi", "smppi_explore", "smppi_last_action", "smppi_no_omega", "smppi_offset"),
-    "smppi_mu",
+    *("smppi_mu", "smppi_mu_low", "mppi_mu_low"),
     *("sac", "td3", "ppo", "reference_driver", "reference_driver_blind"),
 ]
 ENV_PRESETS = [
+    "kart_low",
     "kart_mpc_short",
+    "kart_rain",
     "kart_study",
     "kart_study_appendix",
     "kart_tiny",

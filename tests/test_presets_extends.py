@@ -92,6 +92,8 @@ VARIANTS = {
     "smppi_last_action": ("smppi", {"include_last_action"}),
     "smppi_explore": ("smppi", {"explore_steps", "explore_zero_mean_fraction"}),
     "smppi_mu": ("smppi", set()),
+    "smppi_mu_low": ("smppi_mu", set()),
+    "mppi_mu_low": ("mppi_mu", set()),
 }
 
 
@@ -108,7 +110,10 @@ def test_each_shipped_variant_differs_from_its_parent_only_where_it_says(name, e
     assert differs == fields
     assert table["label"] != parent["label"]
     rest = {k for k in table.keys() | parent.keys() if table.get(k) != parent.get(k)}
-    model_keys = (
-        {"model_options", "env_kwargs"} if name.endswith("_mu") and env_id == KART_ID else set()
-    )
+    model_keys = set()
+    if env_id == KART_ID and name.endswith("_mu"):
+        model_keys = {"model_options", "env_kwargs"}
+    elif env_id == KART_ID and name.endswith("_mu_low"):  # the weights only
+        model_keys = {"model_options"}
+        assert table["model_options"] == {"weights": "vehicle_mlp_mu_low"}
     assert rest == {"config", "label"} - ({"config"} if not fields else set()) | model_keys

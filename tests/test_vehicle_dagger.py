@@ -141,6 +141,48 @@ def test_closed_loop_runs_the_mpc_on_the_given_net_and_marks_its_data_train_all(
     assert all(s.meta["train_all"] and s.meta["manoeuvre"] == "mpc_mppi" for s in segs)
 
 
+def test_closed_loop_plans_a_friction_aware_net_from_the_friction_ahead():
+    net = VehicleMLP(2, friction=True)
+    segs, summary = closed_loop(
+        net, "smppi", {"scenario": "uniform", "mu": 0.35}, steps=6, seed=0, num_samples=8
+    )
+    assert sum(len(s.actions) for s in segs) == 6 - summary["resets"]
+    assert all(s.meta["mu_trace"] == [0.35] * len(s.states) for s in segs)
+
+
+def test_model_errors_sets_the_low_grip_model_beside_the_old_one_near_the_limit(tmp_path):
+    """model-errors on data holding mu = 0.3 adds the test split's low-grip rows, each state
+    set giving one row per model, friction-aware models included."""
+    from smppi_gym.models.vehicle_training import FRICTION_LOW_WEIGHTS, FRICTION_WEIGHTS
+    from smppi_gym.studies.vehicle_dagger import model_error_report
+
+    data = tmp_path / "data"
+    limit = [("limit", "open")]
+    train = collect(mu_values=[0.8, 0.3], manoeuvres=limit, duration=12.0, progress=False)
+    save_segments(data / "vehicle_train.npz", train, plant_hash="x")
+    save_segments(data / "vehicle_validation.npz", collect_validation(duration=4.0))
+    table = model_error_report(
+        {"mu": FRICTION_WEIGHTS, "mu_low": FRICTION_LOW_WEIGHTS},
+        data,
+        tmp_path / "out",
+        agents=["smppi"],
+        steps=20,  # the 10-step windows of an h = 4 model need 13 steps
+        num_samples=8,
+        min_grip=0.5,
+    )
+    lines = table.splitlines()
+    for label in ("test split", "test split, mu < 0.4", "test split, mu < 0.4, grip >= 0.5"):
+        rows = [i for i, line in enumerate(lines) if line.startswith(f"| mu | {label} |")]
+        assert len(rows) == 1, label
+        assert lines[rows[0] + 1].startswith(f"| mu_low | {label} |")  # side by side
+    net, meta = load_vehicle_variant("friction_low")  # the shipped file, by name
+    assert net.friction and meta.history == 4
+    low = [s for s in held_out_segments(train) if s.meta["mu"] == 0.3]
+    one = trajectory_errors(net, low)["one_step"]
+    cells = " / ".join(f"{one[n]['rms']:.4f}" for n in ("v_x", "v_y", "r"))
+    assert f"| mu_low | test split, mu < 0.4 | {cells} |" in table
+
+
 def test_dagger_rounds_aggregate_closed_loop_data_and_keep_the_best_round(tiny_data, tmp_path):
     config = DaggerConfig(
         rounds=1,

@@ -111,3 +111,19 @@ def test_limit_circles_sit_near_the_grip_limit_at_speed():
     )
     slide_usage = grip_usage(slide)
     assert ((slide_usage > 0.8) & (slide.states[:, 0] > 9.0)).mean() < at_limit.mean() / 2
+
+
+def test_low_grip_values_come_after_the_paper_set_so_its_data_is_unchanged():
+    """collect-data --mu 0.4 ... 1.0 0.3 0.35 (the low-grip model's data) holds the 0.4-1.0
+    data segment for segment, then the low-grip segments: each job's seed is its index."""
+    from smppi_gym.studies.vehicle_data import LOW_GRIP_MU, TRAINING_MU, TRAINING_MU_LOW
+
+    assert TRAINING_MU_LOW == (*TRAINING_MU, *LOW_GRIP_MU) and max(LOW_GRIP_MU) < min(TRAINING_MU)
+    small = {"manoeuvres": [("sliding", "open")], "duration": 8.0, "progress": False}
+    base = collect(mu_values=[0.6, 0.8], **small)
+    extended = collect(mu_values=[0.6, 0.8, *LOW_GRIP_MU], **small)
+    assert [s.meta for s in extended[: len(base)]] == [s.meta for s in base]
+    for a, b in zip(base, extended, strict=False):
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.actions, b.actions)
+    assert {s.meta["mu"] for s in extended[len(base) :]} == set(LOW_GRIP_MU)

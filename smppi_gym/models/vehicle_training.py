@@ -46,15 +46,19 @@ TRAIN_FRACTION = 0.7
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vehicle_mlp.pt"
 FRICTION_WEIGHTS = WEIGHTS_DIR / "vehicle_mlp_mu.pt"
+FRICTION_LOW_WEIGHTS = WEIGHTS_DIR / "vehicle_mlp_mu_low.pt"
 VARIANT_WEIGHTS = {
     "default": DEFAULT_WEIGHTS,
     "paper": WEIGHTS_DIR / "vehicle_mlp_paper.pt",
     "friction": FRICTION_WEIGHTS,
+    "friction_low": FRICTION_LOW_WEIGHTS,
 }
 """The shipped model variants: ``default`` (what :func:`load_default_vehicle_model` loads: the
 manoeuvres plus the limit circles, friction-blind), ``paper`` (the paper's protocol: manoeuvre
-data only) and ``friction`` (beyond the paper: the default's data, and the road friction as an
-input; it plans from the ``paper_mu`` observation)."""
+data only), ``friction`` (beyond the paper: the default's data, and the road friction as an
+input; it plans from the ``paper_mu`` observation) and ``friction_low`` (the same recipe on
+that data plus the manoeuvres and limit circles at mu = 0.3 and 0.35,
+:data:`~smppi_gym.studies.vehicle_data.LOW_GRIP_MU`)."""
 TRAJECTORY_STEPS = 10
 NEAR_LIMIT = 0.8
 """Grip usage ``|v_x r| / (mu g)`` from which a state counts as near the limit."""

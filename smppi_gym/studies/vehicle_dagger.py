@@ -49,7 +49,7 @@ from smppi_gym.models.vehicle_mlp import (
 )
 from smppi_gym.models.vehicle_training import data_hash, train_and_evaluate
 from smppi_gym.presets import load_agent_preset
-from smppi_gym.studies.vehicle_data import drive
+from smppi_gym.studies.vehicle_data import TRAINING_MU, drive
 
 KART_ID = "smppi_gym/KartTrack-v0"
 TUNING_FRICTION: dict[str, Any] = {"scenario": "appendix"}
@@ -116,7 +116,7 @@ def learned_mpc_agent(
 ) -> MPCAgent:
     """The agent preset's MPC (its KartTrack table) planning through ``net`` instead of the
     shipped weights, on the paper's cost over the course of ``env_kwargs``; ``num_samples``
-    overrides its K."""
+    overrides its K. A friction-aware ``net`` plans from the ``paper_mu`` observation."""
     name, table = load_agent_preset(preset, KART_ID)
     if table.get("model", "learned") != "learned":
         raise ValueError(f"{name}: needs an MPC preset with model = 'learned'")
@@ -137,7 +137,7 @@ def learned_mpc_agent(
         controller = SMPPI(model.step, cost, smppi_config, action_dim=2)
     else:
         raise ValueError(f"{name}: controller must be 'mppi' or 'smppi'")
-    task = KartHistoryTask(model.history, dt=scenario.params.control_dt)
+    task = KartHistoryTask(model.history, dt=scenario.params.control_dt, friction=net.friction)
     return MPCAgent(controller, task, name=name)
 
 
@@ -152,10 +152,12 @@ def closed_loop(
     direction: str = "ccw",
 ) -> tuple[list[Segment], dict[str, Any]]:
     """One lap of ``preset`` on ``net`` under ``friction`` (env kwargs: scenario and mu's), the
-    paper's off-track rule; returns the plant's trajectory as segments (cut at each reset,
-    marked ``train_all``) and the env's episode summary."""
+    paper's off-track rule, from the ``paper`` observation (``paper_mu`` for a friction-aware
+    ``net``); returns the plant's trajectory as segments (cut at each reset, marked
+    ``train_all``) and the env's episode summary."""
     kwargs: dict[str, Any] = dict(friction, direction=direction)
-    env = KartTrackEnv(**kwargs, n_laps=1, off_track="reset")
+    observation = "paper_mu" if net.friction else "paper"
+    env = KartTrackEnv(**kwargs, n_laps=1, off_track="reset", observation=observation)
     agent = learned_mpc_agent(net, preset, kwargs, num_samples=num_samples)
     agent.reset(seed)
     meta = {
@@ -354,12 +356,18 @@ def model_error_report(
     num_samples: int = 2000,
     seed: int = 0,
     min_grip: float = 0.8,
+    low_mu: float = min(TRAINING_MU),
 ) -> str:
     """The "model error along MPC trajectories" table: every variant (name -> weights file) on
     (i) the test split, (ii) smooth validation driving and (iii) the plant's trajectories of
     ``agents`` planning through *each* variant for one lap under ``friction`` (default
     :data:`HELD_OUT_MPC_FRICTION`), pooled: all states, and those at ``min_grip`` grip usage
-    or above.
+    or above. Near the limit of the test split too: its windows from ``min_grip`` grip usage
+    and, where the data holds frictions below ``low_mu`` (default: below the paper set's
+    0.4, as ``collect-data --mu ... 0.3 0.35`` adds), those segments alone, all and near the
+    limit (a near-limit row is left out where no window reaches ``min_grip``). Friction-aware
+    variants read the recorded road friction (and plan from the ``paper_mu`` observation in the
+    MPC runs).
     Writes ``OUT/mpc_runs.npz``, ``OUT/model_errors.{md,json}``; returns the table."""
     from smppi_gym.models.vehicle_mlp import load_model
     from smppi_gym.models.vehicle_training import (
@@ -391,20 +399,30 @@ def model_error_report(
             runs += segs
             closed[f"{name}/{preset}"] = describe(summary)
     save_segments(out / "mpc_runs.npz", runs, kind="mpc_runs", closed_loop=closed)
-    sets = {
-        "test split": held_out_segments(train),
-        "validation (smooth)": validation,
-        "MPC runs, all": runs,
-    }
-    rows = [
-        (name, label, trajectory_errors(net, segs))
-        for name, net in nets.items()
-        for label, segs in sets.items()
+    tests = held_out_segments(train)
+    low = [s for s in tests if not isinstance(s.meta["mu"], str) and s.meta["mu"] < low_mu]
+    near = f"grip >= {min_grip}"
+    sets: list[tuple[str, list[Segment], float | None]] = [
+        ("test split", tests, None),
+        ("validation (smooth)", validation, None),
+        ("MPC runs, all", runs, None),
+        (f"test split, {near}", tests, min_grip),
+        (f"MPC runs, {near}", runs, min_grip),
     ]
-    rows += [
-        (name, f"MPC runs, grip >= {min_grip}", trajectory_errors(net, runs, min_grip=min_grip))
-        for name, net in nets.items()
-    ]
+    if low:
+        sets += [
+            (f"test split, mu < {low_mu:g}", low, None),
+            (f"test split, mu < {low_mu:g}, {near}", low, min_grip),
+        ]
+    rows = []
+    for label, segs, grip in sets:
+        for name, net in nets.items():
+            try:
+                rows.append((name, label, trajectory_errors(net, segs, min_grip=grip)))
+            except ValueError:
+                if grip is None:
+                    raise
+                # No window of the set reaches the grip threshold: the row is left out.
     table = trajectory_error_table(rows)
     (out / "model_errors.md").write_text(table + "\n")
     payload = {"closed_loop": closed, "rows": [list(r) for r in rows]}

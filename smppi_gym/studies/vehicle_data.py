@@ -14,7 +14,10 @@ For each road friction mu in {0.4, 0.5, ..., 1.0}, five manoeuvres of 2 minutes 
 
 35 manoeuvres, 70 minutes, as in the paper. Not in the paper, added by ``collect-data --limit``
 (:data:`LIMIT_MANOEUVRE`): circles on the open area held near the grip limit at 9-16 m/s, where
-the MPC drives and the paper's manoeuvres rarely go (the default model's data).
+the MPC drives and the paper's manoeuvres rarely go (the default model's data). Also not in the
+paper: the same manoeuvres at :data:`LOW_GRIP_MU` (0.3, 0.35), listed *after* the paper's set
+(:data:`TRAINING_MU_LOW`), so every earlier job keeps its seed and the data is the 0.4-1.0 data
+segment for segment plus the low-grip segments (``vehicle_mlp_mu_low``'s data).
 
 When the env puts the car back at the start after it left the track, the trajectory is cut
 there, so no transition spans a reset.
@@ -39,6 +42,11 @@ from smppi_gym.envs.kart.vehicle import VehicleParams
 from smppi_gym.models.vehicle_data import Segment
 
 TRAINING_MU = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+LOW_GRIP_MU = (0.3, 0.35)
+"""Not in the paper: frictions below its set, down to the wet corners of the rain scenario."""
+TRAINING_MU_LOW = TRAINING_MU + LOW_GRIP_MU
+"""``collect-data --mu 0.4 0.5 0.6 0.7 0.8 0.9 1.0 0.3 0.35``: the low-grip values last, so the
+jobs of :data:`TRAINING_MU` keep their seeds (``seed * 1000 + job index``)."""
 MANOEUVRES = (
     ("zigzag", "ccw"),
     ("zigzag", "cw"),
