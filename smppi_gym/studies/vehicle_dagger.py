@@ -28,7 +28,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -156,7 +156,7 @@ def closed_loop(
     ``net``); returns the plant's trajectory as segments (cut at each reset, marked
     ``train_all``) and the env's episode summary."""
     kwargs: dict[str, Any] = dict(friction, direction=direction)
-    observation = "paper_mu" if net.friction else "paper"
+    observation: Literal["paper", "paper_mu"] = "paper_mu" if net.friction else "paper"
     env = KartTrackEnv(**kwargs, n_laps=1, off_track="reset", observation=observation)
     agent = learned_mpc_agent(net, preset, kwargs, num_samples=num_samples)
     agent.reset(seed)
@@ -339,6 +339,43 @@ def _save(
     save_model(net, path, meta)
 
 
+def _error_rows(
+    nets: dict[str, VehicleMLP],
+    tests: list[Segment],
+    validation: list[Segment],
+    runs: list[Segment],
+    min_grip: float,
+    low_mu: float,
+) -> list[tuple[str, str, dict[str, Any]]]:
+    """The rows of :func:`model_error_report`: for each state set, one row per model."""
+    from smppi_gym.models.vehicle_training import trajectory_errors
+
+    low = [s for s in tests if not isinstance(s.meta["mu"], str) and s.meta["mu"] < low_mu]
+    near = f"grip >= {min_grip}"
+    sets: list[tuple[str, list[Segment], float | None]] = [
+        ("test split", tests, None),
+        ("validation (smooth)", validation, None),
+        ("MPC runs, all", runs, None),
+        (f"test split, {near}", tests, min_grip),
+        (f"MPC runs, {near}", runs, min_grip),
+    ]
+    if low:
+        sets += [
+            (f"test split, mu < {low_mu:g}", low, None),
+            (f"test split, mu < {low_mu:g}, {near}", low, min_grip),
+        ]
+    rows = []
+    for label, segs, grip in sets:
+        for name, net in nets.items():
+            try:
+                rows.append((name, label, trajectory_errors(net, segs, min_grip=grip)))
+            except ValueError:
+                if grip is None:
+                    raise
+                # No window of the set reaches the grip threshold: the row is left out.
+    return rows
+
+
 HELD_OUT_MPC_FRICTION: dict[str, Any] = {"scenario": "uniform", "mu": 0.75}
 """Where the report's "MPC near the limit" trajectories are driven: uniform mu = 0.75, used
 neither for training (the closed-loop runs draw per-corner profiles) nor for the stopping rule
@@ -370,11 +407,7 @@ def model_error_report(
     MPC runs).
     Writes ``OUT/mpc_runs.npz``, ``OUT/model_errors.{md,json}``; returns the table."""
     from smppi_gym.models.vehicle_mlp import load_model
-    from smppi_gym.models.vehicle_training import (
-        held_out_segments,
-        trajectory_error_table,
-        trajectory_errors,
-    )
+    from smppi_gym.models.vehicle_training import held_out_segments, trajectory_error_table
 
     torch.set_num_threads(1)
     out = Path(out_dir)
@@ -399,30 +432,7 @@ def model_error_report(
             runs += segs
             closed[f"{name}/{preset}"] = describe(summary)
     save_segments(out / "mpc_runs.npz", runs, kind="mpc_runs", closed_loop=closed)
-    tests = held_out_segments(train)
-    low = [s for s in tests if not isinstance(s.meta["mu"], str) and s.meta["mu"] < low_mu]
-    near = f"grip >= {min_grip}"
-    sets: list[tuple[str, list[Segment], float | None]] = [
-        ("test split", tests, None),
-        ("validation (smooth)", validation, None),
-        ("MPC runs, all", runs, None),
-        (f"test split, {near}", tests, min_grip),
-        (f"MPC runs, {near}", runs, min_grip),
-    ]
-    if low:
-        sets += [
-            (f"test split, mu < {low_mu:g}", low, None),
-            (f"test split, mu < {low_mu:g}, {near}", low, min_grip),
-        ]
-    rows = []
-    for label, segs, grip in sets:
-        for name, net in nets.items():
-            try:
-                rows.append((name, label, trajectory_errors(net, segs, min_grip=grip)))
-            except ValueError:
-                if grip is None:
-                    raise
-                # No window of the set reaches the grip threshold: the row is left out.
+    rows = _error_rows(nets, held_out_segments(train), validation, runs, min_grip, low_mu)
     table = trajectory_error_table(rows)
     (out / "model_errors.md").write_text(table + "\n")
     payload = {"closed_loop": closed, "rows": [list(r) for r in rows]}
