@@ -204,3 +204,22 @@ def test_friction_change_is_for_the_circuit_only():
         KartTrackEnv(open_area=True, mu=0.8, friction_change={"lap": 2, **WET})
     change = FrictionChange(2, friction_profile("uniform", mu=0.5))
     assert KartTrackEnv(n_laps=2, friction_change=change).friction_change is change
+
+
+def test_the_oracle_mpc_refuses_a_friction_change_it_cannot_follow():
+    """The oracle twin plans on one static friction map: with a change it would plan on the
+    wrong road from lap N on, so the factory refuses it; the learned model's agent builds."""
+    from smppi_gym.agents.factory import make_mpc_agent
+    from smppi_gym.presets import load_agent_preset
+
+    _, table = load_agent_preset("smppi", ENV_ID)
+    small = {"num_samples": 16, "horizon": 4}
+    kwargs = {"n_laps": 3, "friction_change": CHANGE}
+    with pytest.raises(ValueError, match=r"oracle model .* friction_change"):
+        make_mpc_agent(
+            ENV_ID,
+            dict(table, model="oracle"),
+            overrides=small,
+            env_kwargs={**kwargs, "observation": "full"},
+        )
+    assert make_mpc_agent(ENV_ID, table, overrides=small, env_kwargs=kwargs) is not None

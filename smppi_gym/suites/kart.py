@@ -127,6 +127,11 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
         return _learned_parts(request, scenario.params, cost, learned)
     if options.weights is not None:
         raise ValueError(f"{name}.model_options: weights apply to the learned model only")
+    if scenario.friction_change is not None:  # its twin plans on one static friction map
+        raise ValueError(
+            f"{name}: the oracle model plans on one friction map and cannot follow the env's "
+            "friction_change; plan with a learned model (a friction-aware one reads the change)"
+        )
     oracle = OracleKartModel(
         scenario.course,
         scenario.friction,
