@@ -318,6 +318,9 @@ class KartCore:
         self._zone_mu = np.array([p.zone_mu() for p in scenario.profiles], dtype=np.float64)
         change = scenario.friction_change
         self._change_laps = change.laps_done if change is not None else -1
+        # Without a change every car is on profile 0 for good: built once, not per step.
+        self._first_profile = np.zeros(n, dtype=np.int64)
+        self._first_zone_mu = np.ascontiguousarray(np.tile(self._zone_mu[0], (n, 1)))
         self.observation_mode = observation
         self._mode = OBSERVATION_MODES.index(observation)
         self.normalize_actions = bool(normalize_actions)
@@ -395,12 +398,21 @@ class KartCore:
     def profile(self) -> NDArray[np.int64]:
         """``(N,)`` index into ``scenario.profiles`` of each car's friction in force."""
         if self._change_laps < 0:
-            return np.zeros(self.num_cars, dtype=np.int64)
+            return self._first_profile
         return (self.laps >= self._change_laps).astype(np.int64)
 
     def zone_mu(self) -> FloatArray:
-        """``(N, 7)`` each car's friction by zone id ``[base, C1..C6]`` (the profile in force)."""
+        """``(N, 7)`` each car's friction by zone id ``[base, C1..C6]`` (the profile in force;
+        read-only)."""
+        if self._change_laps < 0:
+            return self._first_zone_mu
         return self._zone_mu[self.profile()]
+
+    def road_mu(self) -> FloatArray:
+        """``(N,)`` the friction under each car (its zone's, on the profile in force)."""
+        if self._change_laps < 0:  # one profile: a 1-d lookup, cheaper than the 2-d one
+            return self._zone_mu[0][self.zone]
+        return self._zone_mu[self.profile(), self.zone]
 
     def physical(self, actions: FloatArray) -> FloatArray:
         """Finite ``actions`` ``(N, 2)`` clipped to the action Box, in physical units."""
@@ -416,7 +428,7 @@ class KartCore:
             self.normalize_actions,
             self._low,
             self._high,
-            self._zone_mu[self.profile(), self.zone],
+            self.road_mu(),
             self._packed,
             g.table,
             g.length,
