@@ -506,8 +506,9 @@ def _add_kart_study(sub: Any) -> None:
     k.add_argument(
         "--scenario",
         default="validation",
-        choices=["validation", "appendix"],
-        help="the paper's friction scenario",
+        choices=["validation", "appendix", "rain", "low"],
+        help="the friction scenario: the paper's validation or appendix friction, or (beyond the "
+        "paper) rain (validation, then x 0.75 from lap 3) or low (every corner and the base 0.5)",
     )
     k.add_argument(
         "--methods",

@@ -145,12 +145,12 @@ def test_a_rerun_whose_every_episode_fails_removes_the_earlier_outputs(setup, ca
     tmp, env, _ = setup
     flaky = tmp / "flaky.toml"
     flaky.write_text(FLAKY.format(bad_seed=1))
-    assert main(cli(tmp, env, [str(flaky)], "--workers", "1")) == 0
+    assert main(cli(tmp, env, [str(flaky)], "--workers", "1", "--trusted")) == 0
     for name in ("episodes.csv", "actions.npz", "costs.png", "spectra.png"):
         assert (tmp / "out" / name).is_file(), name
     flaky.write_text(FLAKY.format(bad_seed=0))  # the preset changed: the episode reruns, fails
     capsys.readouterr()
-    assert main(cli(tmp, env, [str(flaky)], "--workers", "1")) == 1
+    assert main(cli(tmp, env, [str(flaky)], "--workers", "1", "--trusted")) == 1
     out, err = capsys.readouterr()
     for name in ("episodes.csv", "actions.npz", "costs.png", "actions.png", "spectra.png"):
         assert not (tmp / "out" / name).exists(), name
@@ -177,7 +177,7 @@ def test_a_pendulum_study_whose_every_episode_fails_exits_1_and_removes_its_outp
     flaky = tmp / "flaky.toml"
     flaky.write_text(FLAKY.format(bad_seed=1))
     argv = ["pendulum-study", "--quick", "--methods", str(flaky), "--steps", "20", "--workers"]
-    argv += ["1", "--no-progress", "--out", str(tmp / "study")]
+    argv += ["1", "--no-progress", "--trusted", "--out", str(tmp / "study")]
     assert main(argv) == 0
     outputs = ["episodes.csv", "costs.npz", "table.md", "pendulum_costs_online_mlp.png"]
     assert all((tmp / "study" / name).is_file() for name in outputs)
@@ -203,7 +203,7 @@ def test_a_kart_study_whose_every_episode_fails_removes_its_outputs(setup):
         (folder / name).write_text("an earlier run")
     specs = make_specs(load_env_preset(env), [str(tmp / "flaky.toml")])
     with pytest.raises(EpisodesFailed, match="every study episode failed: flaky__s0__o0"):
-        kart._run(specs, folder / "episodes", 1, "local", False, kart.OUTPUTS)
+        kart._run(specs, folder / "episodes", 1, "local", False, kart.OUTPUTS, trusted=True)
     assert sorted(p.name for p in folder.iterdir() if p.is_file()) == ["notes.txt"]
 
 

@@ -215,7 +215,7 @@ def test_cli_exits_2_with_one_line_without_trusted(tmp_path, monkeypatch, capsys
 def test_vehicle_weights_never_unpickle_code(tmp_path):
     """The learned vehicle model reads its weights with weights_only=True: a payload in a
     weights file with a matching metadata hash is refused and never runs."""
-    from smppi_gym.models.vehicle_mlp import load_model
+    from smppi_gym.models.vehicle_mlp_files import load_model
     from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS
 
     marker = tmp_path / "marker"

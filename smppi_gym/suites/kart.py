@@ -127,6 +127,11 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
         return _learned_parts(request, scenario.params, cost, learned)
     if options.weights is not None:
         raise ValueError(f"{name}.model_options: weights apply to the learned model only")
+    if scenario.friction_change is not None:  # its twin plans on one static friction map
+        raise ValueError(
+            f"{name}: the oracle model plans on one friction map and cannot follow the env's "
+            "friction_change; plan with a learned model (a friction-aware one reads the change)"
+        )
     oracle = OracleKartModel(
         scenario.course,
         scenario.friction,
@@ -209,6 +214,7 @@ def build_reference_driver(request: AgentRequest) -> Any:
         friction_aware=bool(table.get("friction_aware", True)),
         v_max=float(table.get("v_max", 40.0 / 3.6)),
         params=scenario.params,
+        friction_change=scenario.friction_change,
         **dict(table.get("kwargs", {})),
     )
     driver.name = name
