@@ -213,8 +213,9 @@ def test_smooth_rule_takes_the_smoothest_point_within_two_percent_of_the_fastest
 
 def test_cli_tuning_rules_are_the_studys():
     from smppi_gym import cli
+    from smppi_gym.cli.studies import KART_TUNING_RULES
 
-    assert tuple(study.TUNING_RULES) == cli.KART_TUNING_RULES
+    assert tuple(study.TUNING_RULES) == KART_TUNING_RULES
     args = cli.build_parser().parse_args(["kart-study", "--tune", "--tuning-rule", "smooth"])
     assert args.tuning_rule == "smooth"
     # without --tune it would pick nothing: refused, not silently ignored

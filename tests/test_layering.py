@@ -13,7 +13,7 @@ GENERIC = [
     PACKAGE / "evaluation.py",
     PACKAGE / "metrics.py",
     PACKAGE / "agents" / "factory.py",
-    PACKAGE / "cli.py",
+    *sorted((PACKAGE / "cli").glob("*.py")),
     *sorted((PACKAGE / "runner").glob("*.py")),
 ]
 ABOVE = ("smppi_gym.agents", "smppi_gym.suites", "smppi_gym.runner", "smppi_gym.studies")
