@@ -5,7 +5,7 @@ commands, and prints the growth of the process's peak resident memory over those
 (``ru_maxrss`` after them minus the resident memory before the agent is built, one torch
 thread, after a warm-up agent at K = 8, T = 2 has loaded every code path) beside the estimate
 the controller checked at construction
-(:func:`smppi_gym.control.controllers.act_memory_bytes`). Run each size in a fresh process:
+(:func:`smppi_gym.control.memory.act_memory_bytes`). Run each size in a fresh process:
 the peak is the process's.
 
 Usage::

@@ -16,8 +16,8 @@ import smppi_gym  # noqa: F401  (registers the env)
 from smppi_gym.agents.factory import make_agent
 from smppi_gym.agents.reference_driver import ReferenceDriver
 from smppi_gym.envs.kart.env import KartTrackEnv
-from smppi_gym.envs.kart.scenario import FrictionChange, scenario_from_env_kwargs
 from smppi_gym.envs.kart.friction import friction_profile
+from smppi_gym.envs.kart.scenario import FrictionChange, scenario_from_env_kwargs
 from smppi_gym.envs.kart.vector import KartTrackVectorEnv
 from smppi_gym.presets import load_env_preset
 from smppi_gym.studies import kart as study

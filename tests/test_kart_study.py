@@ -17,6 +17,7 @@ from smppi_gym.envs.kart.friction import friction_profile
 from smppi_gym.runner.episodes import run_spec
 from smppi_gym.studies import kart as study
 from smppi_gym.studies.kart_report import PAPER_CORNER_TIMES, cell, markdown_table
+from smppi_gym.studies.provenance import load_tuned
 from smppi_gym.suites.kart_friction import RandomCornerFriction, draw_friction, held_out_profiles
 from smppi_gym.suites.kart_study_figures import replay, reset_steps
 
@@ -468,11 +469,11 @@ def test_quick_tuning_writes_grid_and_chosen_points(tmp_path):
     assert csv_text[0].startswith("grid,") and len(csv_text) == 7
     assert csv_text[0].endswith(",scenario,weights,track_margin_m,tuning")
     assert csv_text[1].endswith(",kart_tuning,vehicle_mlp,0.0,grid")
-    tuned = study.load_tuned(tmp_path / "validation" / "tuning.json")
+    tuned = load_tuned(tmp_path / "validation" / "tuning.json", "kart-study")
     assert tuned["learned/mppi"] == chosen["overrides"]
     assert json.loads((tmp_path / "validation" / "tuning.json").read_text())["seeds"] == [100]
     with pytest.raises(ValueError, match=r"not a kart-study tuning\.json"):
-        study.load_tuned(Path(tmp_path / "missing.json"))
+        load_tuned(Path(tmp_path / "missing.json"), "kart-study")
     # the smooth rule rescores the same grid (no episode reruns) into its own file
     episodes = sorted((tmp_path / "validation" / "tuning_episodes").glob("*.npz"))
     stamps = [f.stat().st_mtime_ns for f in episodes]

@@ -16,13 +16,8 @@ import torch
 from smppi_gym.agents.factory import make_mpc_agent
 from smppi_gym.cli import main
 from smppi_gym.control.config import MPPIConfig, SMPPIConfig
-from smppi_gym.control.controllers import (
-    MAX_ACT_MEMORY_ENV,
-    MPPI,
-    SMPPI,
-    RolloutMemory,
-    act_memory_bytes,
-)
+from smppi_gym.control.controllers import MPPI, SMPPI
+from smppi_gym.control.memory import MAX_ACT_MEMORY_ENV, RolloutMemory, act_memory_bytes
 from smppi_gym.presets import load_agent_preset
 from smppi_gym.runner.backends import RAY_TIMEOUT_ENV, ray_timeout_s, wait_for_ray
 

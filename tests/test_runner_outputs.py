@@ -423,3 +423,18 @@ def test_the_python_api_refuses_bad_steps_seeds_workers_and_out(setup):
     with pytest.raises(ValueError, match=r"--out .*cannot"):
         run_comparison(env, [agent], tmp / "file" / "out", workers=1, progress=False)
     assert not (tmp / "out").exists()
+
+
+@pytest.mark.parametrize("command", ["pendulum-study", "kart-study"])
+def test_a_missing_or_malformed_tuned_file_exits_2_with_one_line(tmp_path, capsys, command):
+    (tmp_path / "bad.json").write_text('{"not chosen": 1}')
+    for tuned, why in [
+        (tmp_path / "missing.json", "FileNotFoundError"),
+        (tmp_path / "bad.json", "KeyError"),
+    ]:
+        argv = [command, "--tuned", str(tuned), "--out", str(tmp_path / "out")]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--tuned {tuned}: not a {command} tuning.json" in err[0]
+        assert why in err[0]
+    assert not (tmp_path / "out").exists()

@@ -30,18 +30,14 @@ def _pendulum_study(args: argparse.Namespace) -> int:
     from smppi_gym.runner.backends import Execution
     from smppi_gym.studies import pendulum as study
     from smppi_gym.studies import pendulum_failures, pendulum_tuning
-    from smppi_gym.studies.provenance import tuning_label
+    from smppi_gym.studies.provenance import load_tuned, tuning_label
 
     preset = load_env_preset(args.env_preset)
     if args.tuning_seeds:
         preset = dataclasses.replace(preset, tuning_seeds=tuple(args.tuning_seeds))
     out = Path(args.out)
-    overrides: dict[str, dict[str, float]] = {}
     tuned = args.tuned
-    if args.tuned:
-        overrides = {
-            m: c["overrides"] for m, c in json.loads(Path(args.tuned).read_text())["chosen"].items()
-        }
+    overrides = load_tuned(args.tuned, "pendulum-study") if args.tuned else {}
     if args.quick:
         methods = list(args.methods or QUICK_METHODS)
         seeds, steps, models = [0], args.steps or 500, ["online_mlp"]
@@ -93,6 +89,7 @@ def _pendulum_study(args: argparse.Namespace) -> int:
 
 def _kart_study(args: argparse.Namespace) -> int:
     from smppi_gym.studies import kart as study
+    from smppi_gym.studies.provenance import load_tuned
 
     if args.tuning_rule is not None and not args.tune:
         raise ValueError(f"--tuning-rule {args.tuning_rule} needs --tune (it picks the grid point)")
@@ -130,7 +127,7 @@ def _kart_study(args: argparse.Namespace) -> int:
             f"{time.perf_counter() - start:.0f} s"
         )
         return 0
-    overrides = study.load_tuned(Path(args.tuned)) if args.tuned else None
+    overrides = load_tuned(args.tuned, "kart-study") if args.tuned else None
     result = study.run_study(
         out,
         methods=args.methods or study.METHODS,

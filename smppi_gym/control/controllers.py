@@ -26,16 +26,14 @@ the loop (dynamics, running and terminal cost, all T steps) through ``torch.comp
 graph; see :func:`smppi_gym.control.compile.compiled_rollout`.
 
 Memory: a controller refuses (``ValueError`` naming K, T and the estimate) to be built when one
-command would need more than :data:`DEFAULT_MAX_ACT_MEMORY_GB` GiB, or the number of GiB in the
-``SMPPI_GYM_MAX_ACT_MEMORY_GB`` environment variable (:func:`act_memory_bytes` gives the
-estimate: its (K, T, m) buffers plus what the model declares, :class:`RolloutMemory`). An
-absurd K or T then fails at once, before any buffer is allocated, instead of growing for
-gigabytes in the first command.
+command would need more than the limit of :mod:`smppi_gym.control.memory` (4 GiB unless the
+``SMPPI_GYM_MAX_ACT_MEMORY_GB`` environment variable says otherwise). An absurd K or T then
+fails at once, before any buffer is allocated, instead of growing for gigabytes in the first
+command.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,81 +52,9 @@ from smppi_gym.control.config import (
     SMPPIConfig,
     _as_matrix,
     _as_vector,
-    _float_array,
 )
+from smppi_gym.control.memory import RolloutMemory, check_act_memory
 from smppi_gym.control.update_laws import make_update_law
-
-MAX_ACT_MEMORY_ENV = "SMPPI_GYM_MAX_ACT_MEMORY_GB"
-DEFAULT_MAX_ACT_MEMORY_GB = 4.0
-"""The most one command may need (GiB) unless ``MAX_ACT_MEMORY_ENV`` says otherwise: some 100x
-the largest shipped preset (the kart's K = 10000, T = 40: about 35 MiB), so that a typo in K or
-T fails at construction rather than pushing a shared machine into swap or the OOM killer. An
-environment variable, not a config field: the limit changes no result, so it must not change a
-preset's fingerprint (and with it the episodes a rerun keeps)."""
-
-
-@dataclass(frozen=True)
-class RolloutMemory:
-    """Floats per sample the rollout (model and costs) holds during one command, beyond the
-    controller's own ``(K, T, m)`` buffers: ``per_step`` for each of the T plan steps (a fused
-    rollout's state-action buffer), ``per_sample`` once (one step's states, activations and
-    cost terms). The default fits a model stepped per plan step; it was measured at about 90
-    floats for the pendulum's online MLP."""
-
-    per_step: int = 0
-    per_sample: int = 128
-
-
-def act_memory_bytes(
-    config: MPPIConfig | SMPPIConfig,
-    action_dim: int,
-    dtype: torch.dtype = torch.float32,
-    rollout: RolloutMemory = RolloutMemory(),
-) -> int:
-    """The estimated peak bytes one ``command`` allocates: K samples times T steps of the
-    controller's ``(K, T, m)`` buffers (MPPI: the samples and their clamped noise; SMPPI: the
-    derivative samples, the integrated actions and the realised noise; one more for the
-    difference in an action-difference cost, ``action_diff_weight`` or ``omega``) and of the
-    rollout's ``per_step`` floats, plus its ``per_sample`` floats, at ``dtype``'s size."""
-    if isinstance(config, MPPIConfig):
-        buffers, smoothing = 2, config.action_diff_weight
-    else:
-        buffers, smoothing = 3, config.omega
-    buffers += bool(np.any(_float_array("smoothing weight", smoothing)))
-    k, t = config.num_samples, config.horizon
-    floats = k * (t * (buffers * action_dim + rollout.per_step) + rollout.per_sample)
-    return floats * torch.empty((), dtype=dtype).element_size()
-
-
-def max_act_memory_bytes() -> float:
-    """The limit of :func:`check_act_memory`: ``SMPPI_GYM_MAX_ACT_MEMORY_GB`` GiB, else
-    :data:`DEFAULT_MAX_ACT_MEMORY_GB`; ``ValueError`` naming the variable for a bad value."""
-    raw = os.environ.get(MAX_ACT_MEMORY_ENV)
-    if raw is None:
-        return DEFAULT_MAX_ACT_MEMORY_GB * 2**30
-    try:
-        value = float(raw)
-    except ValueError:
-        value = float("nan")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{MAX_ACT_MEMORY_ENV} must be a positive number of GiB, got {raw!r}")
-    return value * 2**30
-
-
-def check_act_memory(
-    config: MPPIConfig | SMPPIConfig, action_dim: int, dtype: torch.dtype, rollout: RolloutMemory
-) -> int:
-    """The estimate of :func:`act_memory_bytes`; ``ValueError`` naming K, T and the estimate
-    when one command would need more than :func:`max_act_memory_bytes`."""
-    need, limit = act_memory_bytes(config, action_dim, dtype, rollout), max_act_memory_bytes()
-    if need > limit:
-        raise ValueError(
-            f"num_samples (K) = {config.num_samples} and horizon (T) = {config.horizon} with "
-            f"{action_dim} action(s) need about {need / 2**30:.3g} GiB per command, above the "
-            f"limit of {limit / 2**30:g} GiB; lower K or T, or raise the limit with "
-            f"{MAX_ACT_MEMORY_ENV}"
-        )
-    return need
 
 
 @dataclass(frozen=True)

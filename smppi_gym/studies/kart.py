@@ -472,15 +472,6 @@ def tuning_file(rule: str) -> str:
     return "tuning.json" if rule == "lap-time" else f"tuning_{rule}.json"
 
 
-def load_tuned(path: Path) -> dict[str, dict[str, Any]]:
-    """The ``model/method -> config overrides`` of a ``tuning.json`` written by :func:`tune`."""
-    try:
-        chosen = json.loads(Path(path).read_text())["chosen"]
-        return {key: dict(c["overrides"]) for key, c in chosen.items()}
-    except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
-        raise ValueError(f"--tuned {path}: not a kart-study tuning.json ({err})") from err
-
-
 @dataclass
 class StudyResult:
     """What :func:`run_study` wrote: the rows, the table, the figures and the failures."""

@@ -17,6 +17,7 @@ the tuning it ran under, whatever the file is called:
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -62,3 +63,14 @@ def provenance(spec: EpisodeSpec, scenario: str, tuning: str) -> dict[str, Any]:
         "track_margin_m": _track_margin(table, spec.env_id),
         "tuning": tuning,
     }
+
+
+def load_tuned(path: str | Path, command: str) -> dict[str, dict[str, Any]]:
+    """The ``method (or model/method) -> config overrides`` of the ``tuning.json`` that
+    ``command --tune`` wrote (``{"chosen": {key: {"overrides": {...}}}}``); ``ValueError``
+    naming ``--tuned``, the file and what is wrong for a missing or malformed file."""
+    try:
+        chosen = json.loads(Path(path).read_text())["chosen"]
+        return {key: dict(c["overrides"]) for key, c in chosen.items()}
+    except (OSError, KeyError, TypeError, AttributeError, ValueError) as err:
+        raise ValueError(f"--tuned {path}: not a {command} tuning.json ({err!r})") from err

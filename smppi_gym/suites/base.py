@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
     from smppi_gym.agents.base import EnvInterface
     from smppi_gym.agents.mpc import MPCTask, OnlineLearner
-    from smppi_gym.control.controllers import RolloutMemory
+    from smppi_gym.control.memory import RolloutMemory
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class MPCParts:
     (:func:`smppi_gym.parallel.map_blocks`), so the agent runs the rest of each act on one
     (:func:`smppi_gym.parallel.one_torch_thread`). ``rollout_memory``: what the model holds per
     sample during one command, for the controller's memory estimate (default: a model stepped
-    per plan step; see :class:`smppi_gym.control.controllers.RolloutMemory`)."""
+    per plan step; see :class:`smppi_gym.control.memory.RolloutMemory`)."""
 
     task: MPCTask
     dynamics: Callable[..., Any]

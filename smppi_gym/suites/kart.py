@@ -164,7 +164,7 @@ def _load_learned(name: str, params: Any, weights: str | None) -> Any:
 
 def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPCParts:
     """A learned history MLP and its task, planning through the model's fused rollout."""
-    from smppi_gym.control.controllers import RolloutMemory
+    from smppi_gym.control.memory import RolloutMemory
     from smppi_gym.envs.kart.task import KartHistoryTask
     from smppi_gym.models.learned_vehicle import LearnedVehicleModel
 
