@@ -60,7 +60,9 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
     from smppi_gym.runner.outputs import check_output_path
 
     for dest in DISTINCT:
-        values = getattr(args, dest, None) or []
+        values = getattr(args, dest, None)
+        if not isinstance(values, list):  # unset, or a single value (dagger's --history)
+            continue
         repeated = sorted({v for v in values if values.count(v) > 1})
         if repeated:
             flag = "--" + dest.replace("_", "-")

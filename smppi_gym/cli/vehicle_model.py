@@ -212,7 +212,9 @@ def add_dagger(sub: Any) -> None:
     g.add_argument("--data", default="data", help="folder written by collect-data")
     g.add_argument("--out", default="runs/dagger", help="output folder")
     g.add_argument("--history", type=positive_int, default=2, help="h of the model")
-    g.add_argument("--rounds", type=positive_int, default=4, help="aggregation rounds at most")
+    g.add_argument(
+        "--rounds", type=nonneg_int, default=4, help="aggregation rounds at most (0: train only)"
+    )
     g.add_argument(
         "--runs-per-round", type=positive_int, default=4, help="closed-loop runs per round"
     )
