@@ -150,7 +150,7 @@ def run_comparison(
             warnings.warn(line, NonFiniteCommandsWarning, stacklevel=2)
         written: list[str] = []
         if finished:
-            write_csv(out / "episodes.csv", finished)
+            write_csv(out / "episodes.csv", finished, preset.name)
             write_actions(out / "actions.npz", finished)
             written += ["episodes.csv", "actions.npz"]
             if figures:

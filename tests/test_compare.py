@@ -67,6 +67,10 @@ def test_runner_writes_every_output_with_the_right_shapes(tiny):
     rows = list(csv.DictReader((out / "episodes.csv").open()))
     assert len(rows) == 12 and {r["agent"] for r in rows} == {"mppi_s", "smppi_s", "sac"}
     assert all(int(r["steps"]) == 30 for r in rows)
+    # every row names the run it comes from: the env preset, the weights, the tuning
+    assert {(r["scenario"], r["tuning"]) for r in rows} == {("env", "preset")}
+    weights = {r["agent"]: r["weights"] for r in rows}
+    assert weights == {"mppi_s": "none", "smppi_s": "none", "sac": "pendulum_swingup_sac"}
     for r in rows:
         assert np.isfinite(float(r["plan_change"])) == (r["agent"] != "sac")
         assert float(r["act_ms_mean"]) > 0 and float(r["success"]) in (0.0, 1.0)

@@ -15,9 +15,9 @@ import smppi_gym  # noqa: F401
 from smppi_gym.cli import main
 from smppi_gym.envs.kart.friction import friction_profile
 from smppi_gym.runner.episodes import run_spec
+from smppi_gym.runner.provenance import load_tuned
 from smppi_gym.studies import kart as study
 from smppi_gym.studies.kart_report import PAPER_CORNER_TIMES, cell, markdown_table
-from smppi_gym.studies.provenance import load_tuned
 from smppi_gym.suites.kart_friction import RandomCornerFriction, draw_friction, held_out_profiles
 from smppi_gym.suites.kart_study_figures import replay, reset_steps
 

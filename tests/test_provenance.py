@@ -3,8 +3,8 @@
 import pytest
 
 from smppi_gym.presets import load_env_preset
+from smppi_gym.runner.provenance import PROVENANCE_COLUMNS, provenance, tuning_label
 from smppi_gym.studies import kart, pendulum
-from smppi_gym.studies.provenance import PROVENANCE_COLUMNS, provenance, tuning_label
 
 
 def _by_agent(specs):

@@ -28,9 +28,9 @@ QUICK_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control
 def _pendulum_study(args: argparse.Namespace) -> int:
     from smppi_gym.presets import load_env_preset
     from smppi_gym.runner.backends import Execution
+    from smppi_gym.runner.provenance import load_tuned, tuning_label
     from smppi_gym.studies import pendulum as study
     from smppi_gym.studies import pendulum_failures, pendulum_tuning
-    from smppi_gym.studies.provenance import load_tuned, tuning_label
 
     preset = load_env_preset(args.env_preset)
     if args.tuning_seeds:
@@ -88,8 +88,8 @@ def _pendulum_study(args: argparse.Namespace) -> int:
 
 
 def _kart_study(args: argparse.Namespace) -> int:
+    from smppi_gym.runner.provenance import load_tuned
     from smppi_gym.studies import kart as study
-    from smppi_gym.studies.provenance import load_tuned
 
     if args.tuning_rule is not None and not args.tune:
         raise ValueError(f"--tuning-rule {args.tuning_rule} needs --tune (it picks the grid point)")

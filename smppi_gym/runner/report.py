@@ -14,6 +14,7 @@ import numpy as np
 
 from smppi_gym.runner.episodes import EpisodeResult
 from smppi_gym.runner.outputs import write_atomic, write_text
+from smppi_gym.runner.provenance import PRESET_TUNING, provenance
 from smppi_gym.suites import find_suite
 
 
@@ -163,9 +164,11 @@ def nonfinite_warnings(episodes: Sequence[EpisodeResult]) -> list[str]:
     return lines
 
 
-def write_csv(path: Path, episodes: Sequence[EpisodeResult]) -> None:
-    """One :func:`episode_row` per episode, written atomically."""
-    rows = [episode_row(ep) for ep in episodes]
+def write_csv(path: Path, episodes: Sequence[EpisodeResult], scenario: str) -> None:
+    """One :func:`episode_row` per episode and the run's provenance (``scenario``, the env
+    preset's name, and :func:`~smppi_gym.runner.provenance.provenance`'s other columns), written
+    atomically."""
+    rows = [{**episode_row(ep), **provenance(ep.spec, scenario, PRESET_TUNING)} for ep in episodes]
     fields = list(dict.fromkeys(k for r in rows for k in r))
     text = io.StringIO(newline="")
     writer = csv.DictWriter(text, fieldnames=fields)

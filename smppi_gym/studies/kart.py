@@ -30,10 +30,10 @@ from smppi_gym.presets import EnvPreset, agent_kind, load_agent_preset, load_env
 from smppi_gym.runner.backends import run_episodes
 from smppi_gym.runner.episodes import EpisodeResult
 from smppi_gym.runner.outputs import EpisodesFailed, make_folder, remove_outputs, write_text
+from smppi_gym.runner.provenance import GRID_TUNING, provenance, tuning_label
 from smppi_gym.runner.specs import EpisodeSpec, check_seeds, check_steps
 from smppi_gym.runner.specs import make_specs as runner_specs
 from smppi_gym.studies.kart_report import gif_end_s, gif_pair, markdown_table, write_figures
-from smppi_gym.studies.provenance import GRID_TUNING, provenance, tuning_label
 from smppi_gym.suites.kart import corner_extremes
 from smppi_gym.suites.kart_figures import CORNERS
 
@@ -281,7 +281,7 @@ def episode_row(
     times, slowest corner speed, max slip), per corner min speed (km/h) and max slip (deg),
     progress (m), mean |delta a| per action dimension in physical units, plan change (fraction
     of the action range, NaN for agents without a plan), the median act time, the config
-    overrides and the run's provenance (:mod:`smppi_gym.studies.provenance`: ``scenario``, the
+    overrides and the run's provenance (:mod:`smppi_gym.runner.provenance`: ``scenario``, the
     env preset's name, the model weights, the cost's track margin and ``tuning``)."""
     from smppi_gym.envs.kart.core import OFF_TRACK_PENALTY
     from smppi_gym.suites.kart_study_figures import physical_actions

@@ -34,9 +34,9 @@ from smppi_gym.runner.outputs import (
     write_atomic,
     write_text,
 )
+from smppi_gym.runner.provenance import PRESET_TUNING, provenance
 from smppi_gym.runner.specs import EpisodeSpec
 from smppi_gym.runner.specs import make_specs as runner_specs
-from smppi_gym.studies.provenance import PRESET_TUNING, provenance
 from smppi_gym.suites.pendulum import success_step
 
 REQUIRED_METHODS = ("mppi", "mppi_action_cost", "mppi_sgf_noise", "mppi_sgf_control", "smppi")
@@ -55,7 +55,7 @@ DEFAULT_METHODS = REQUIRED_METHODS + EXTRA_METHODS + BEYOND_PAPER
 @dataclass(frozen=True)
 class StudyRow:
     """One study episode as the study's table and CSV see it; the last four fields say which
-    run it comes from (:mod:`smppi_gym.studies.provenance`)."""
+    run it comes from (:mod:`smppi_gym.runner.provenance`)."""
 
     method: str
     label: str
@@ -146,7 +146,7 @@ def run_specs(
     the comparison runner with ``execution``'s backend;
     :class:`~smppi_gym.runner.outputs.EpisodesFailed` naming the failed episodes if any
     failed. The rows carry ``scenario`` (the env preset's name) and ``tuning``
-    (:func:`~smppi_gym.studies.provenance.tuning_label`)."""
+    (:func:`~smppi_gym.runner.provenance.tuning_label`)."""
     episodes, failures, _ = execution.run(specs, folder, source=source)
     if failures:
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)

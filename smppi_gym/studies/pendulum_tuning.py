@@ -37,8 +37,8 @@ import numpy as np
 from smppi_gym.presets import EnvPreset, load_agent_preset
 from smppi_gym.runner.backends import Execution
 from smppi_gym.runner.outputs import write_text
+from smppi_gym.runner.provenance import GRID_TUNING
 from smppi_gym.studies.pendulum import StudyRow, make_specs, run_specs, write_csv
-from smppi_gym.studies.provenance import GRID_TUNING
 
 PROTOCOL = "pendulum-tuning/2"
 SCORE = "most successes, then fewest mean steps to success, then lowest total cost"

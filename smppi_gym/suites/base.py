@@ -104,6 +104,10 @@ class Suite:
     default_agents: tuple[str, ...] = field(default=())
     action_labels: tuple[str, ...] = ()
     """Per action dimension, its name with its unit (the comparison figures' axis labels)."""
+    provenance: Callable[[Mapping[str, Any]], dict[str, Any]] | None = None
+    """What this env's agents add to a results row's provenance from their resolved table (the
+    kart: the default vehicle model's weights, the cost's track margin); see
+    :func:`smppi_gym.runner.provenance.provenance`."""
 
 
 _SUITES: dict[str, Suite] = {}

@@ -5,6 +5,7 @@ and corner figures. Everything is built from the env kwargs' :class:`KartScenari
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -270,6 +271,22 @@ TABLE_COLUMNS = (
 )
 
 
+def provenance(table: Mapping[str, Any]) -> dict[str, Any]:
+    """An MPC agent's provenance columns (:func:`smppi_gym.runner.provenance.provenance`): the
+    cost's ``track_margin`` (0, the paper's binary edge, unless set) and, for the learned model
+    without named weights, the default vehicle model's."""
+    if table.get("model") not in ("learned", "oracle"):
+        return {}
+    columns: dict[str, Any] = {
+        "track_margin_m": float(dict(table.get("cost", {})).get("track_margin", 0.0))
+    }
+    if table["model"] == "learned" and not dict(table.get("model_options", {})).get("weights"):
+        from smppi_gym.models.vehicle_training import DEFAULT_WEIGHTS
+
+        columns["weights"] = DEFAULT_WEIGHTS.stem
+    return columns
+
+
 SUITE = register_suite(
     Suite(
         env_ids=(KART_ID,),
@@ -279,5 +296,6 @@ SUITE = register_suite(
         figures=figures,
         default_agents=("mppi", "smppi", "sac"),
         action_labels=("steering-wheel angle (rad)", "desired speed (m/s)"),
+        provenance=provenance,
     )
 )
