@@ -58,6 +58,7 @@ AGENT_KINDS: dict[str, AgentKind] = {
             "training",
             "cost",
             "env_kwargs",
+            "friction_estimator",
         ),
         (("controller", "one of ['mppi', 'smppi']"),),
         "smppi_gym.agents.factory:build_mpc_agent",

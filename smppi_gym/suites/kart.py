@@ -116,7 +116,10 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     learned = (
         _load_learned(name, scenario.params, options.weights) if model_kind == "learned" else None
     )
+    estimated = "friction_estimator" in table
     want = None if learned is None else ("paper_mu" if learned.friction else "paper")
+    if estimated:
+        want = _check_estimated(name, model_kind, learned, request.env_kwargs)
     _check_interface(model_kind, request.env_kwargs, name, want)
     weights = config_from_dict(KartCostWeights, table.get("cost", {}), source=f"{name}.cost")
     _check_config(request.controller, request.values, scenario.params, name)
@@ -124,6 +127,8 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     if learned is not None:
         if options.compile:
             raise ValueError(f"{name}.model_options: compile applies to the oracle model only")
+        if estimated:
+            return _estimated_parts(request, scenario.course, scenario.params, cost, learned)
         return _learned_parts(request, scenario.params, cost, learned)
     if options.weights is not None:
         raise ValueError(f"{name}.model_options: weights apply to the learned model only")
@@ -171,6 +176,54 @@ def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPC
 
     task = KartHistoryTask(learned.history, dt=params.control_dt, friction=learned.friction)
     return MPCParts(task, learned.step, cost, rollout=rollout, blocked_rollout=True)
+
+
+def _check_estimated(name: str, model_kind: str, learned: Any, env_kwargs: dict[str, Any]) -> str:
+    """An estimated-friction agent plans through a friction-aware learned model and must not be
+    handed the friction: its env gives the ``paper`` observation (returned as the one wanted)."""
+    if learned is None or not learned.friction:
+        raise ValueError(
+            f"{name}: friction_estimator needs the learned model with a friction-aware "
+            f"net (model_options.weights, e.g. 'vehicle_mlp_mu'), got model {model_kind!r}"
+            + ("" if learned is None else " with a friction-blind net")
+        )
+    observation = env_kwargs.get("observation", "paper")
+    if observation != "paper":
+        raise ValueError(
+            f"{name}: an estimated-friction agent estimates the road friction from the car's "
+            f"motion and must not be handed it: the env must give observation='paper', but its "
+            f"kwargs ask for observation={observation!r}, which carries the friction or the "
+            f"plant's full state"
+        )
+    return "paper"
+
+
+def _estimated_parts(
+    request: MPCRequest, course: Any, params: Any, cost: Any, net: Any
+) -> MPCParts:
+    """:func:`_learned_parts` with the friction ahead from an online
+    :class:`~smppi_gym.models.friction_estimator.FrictionEstimator` (the table's
+    ``friction_estimator`` settings) instead of the observation. Only the course reaches the
+    estimator's task, never the scenario's friction."""
+    import copy
+
+    from smppi_gym.control.config import config_from_dict
+    from smppi_gym.envs.kart.task import KartEstimatedFrictionTask
+    from smppi_gym.models.friction_estimator import FrictionEstimator, FrictionEstimatorConfig
+
+    settings = dict(request.table["friction_estimator"])
+    settings.setdefault("dt", params.control_dt)
+    settings.setdefault("gravity", params.gravity)
+    config = config_from_dict(
+        FrictionEstimatorConfig, settings, source=f"{request.name}.friction_estimator"
+    )
+    # Its own float64 copy: the planner's copy is cast to the rollout's dtype.
+    estimator = FrictionEstimator(copy.deepcopy(net).double(), course.length, config)
+    parts = _learned_parts(request, params, cost, net)
+    task = KartEstimatedFrictionTask(
+        parts.task.history, estimator, course, dt=params.control_dt
+    )
+    return MPCParts(task, parts.dynamics, cost, rollout=parts.rollout, blocked_rollout=True)
 
 
 def build_reference_driver(request: AgentRequest) -> Any:

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from smppi_gym.envs.kart.spaces import LOOKAHEAD
-from smppi_gym.envs.kart.track import Course, signed_distance_at
+from smppi_gym.envs.kart.track import Course, Track, signed_distance_at
+from smppi_gym.models.friction_estimator import FrictionEstimator
 from smppi_gym.parallel import threads_for
 
 
@@ -291,6 +292,95 @@ class KartHistoryTask:
             raise RuntimeError("record() before state_from(): no state to pair the action with")
         self._pairs.append(np.concatenate([self._last_velocity, np.asarray(action, np.float64)]))
         del self._pairs[: max(0, len(self._pairs) - self.history)]
+
+
+class KartEstimatedFrictionTask:
+    """Planning state for a friction-aware history model whose friction is *estimated*: from the
+    ``paper`` observation ``[v_x, v_y, r, X, Y, psi]`` alone, the applied actions and the known
+    centre line.
+
+    Each observation is projected onto the centre line (s, with the last step's s as the hint),
+    fed to ``estimator`` with the action applied since the previous one, and the friction the
+    estimator's map holds at ``LOOKAHEAD`` (0, 10, 20, 40 m ahead) takes the place of the
+    ``paper_mu`` observation's: the planning state is :class:`KartHistoryTask`'s with
+    ``friction=True``. The task holds no friction profile, so it cannot read the road's.
+
+    :meth:`reset` followed by an observation whose info reports ``off_track`` (the env put the
+    car back at the start, which :class:`~smppi_gym.agents.mpc.MPCAgent` answers with a reset)
+    keeps the map and drops only what spans the jump, as does a jump of more than
+    ``jump_distance`` m; any other first observation after :meth:`reset` starts a new episode,
+    with the map back at the estimator's prior.
+    """
+
+    action_dim: int = 2
+    observation_shape: tuple[int, ...] = (6,)
+
+    def __init__(
+        self,
+        history: int,
+        estimator: FrictionEstimator,
+        course: Course,
+        *,
+        dt: float = 0.1,
+        jump_distance: float = 5.0,
+    ) -> None:
+        if not isinstance(course, Track):
+            raise ValueError("friction estimation needs the circuit (a Track), not the open area")
+        if abs(estimator.track_length - course.length) > 1e-6:
+            raise ValueError(
+                f"the estimator's track_length ({estimator.track_length} m) must be the "
+                f"course's length ({course.length} m)"
+            )
+        self.inner = KartHistoryTask(history, dt=dt, jump_distance=jump_distance, friction=True)
+        self.estimator = estimator
+        self.course = course
+        self.jump_distance = jump_distance
+        self._new_episode = True
+        self._s: float | None = None
+        self._xy: np.ndarray | None = None
+        self._action: np.ndarray | None = None
+
+    @property
+    def history(self) -> int:
+        return self.inner.history
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self._new_episode = True
+        self._restart()
+
+    def _restart(self) -> None:
+        self.estimator.restart()
+        self._s, self._xy, self._action = None, None, None
+
+    def state_from(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        if len(obs) != 6:
+            raise ValueError(
+                f"an estimated-friction task plans from the paper observation (6 values: "
+                f"v_x, v_y, r, X, Y, psi), got {len(obs)} values; the friction must not be "
+                f"handed to it"
+            )
+        paper = np.asarray(obs, np.float64)
+        moved_back = bool(info.get("off_track", False)) if info is not None else False
+        if self._new_episode and not moved_back:
+            self.estimator.reset()
+        self._new_episode = False
+        xy = paper[3:5]
+        if moved_back or (
+            self._xy is not None and np.hypot(*(xy - self._xy)) > self.jump_distance
+        ):
+            self._restart()
+        s, _, _ = self.course.project(xy[0], xy[1], self._s)
+        self._s, self._xy = float(s), xy.copy()
+        self.estimator.observe(self._s, paper[:3], self._action)
+        ahead = self.estimator.ahead(self._s, LOOKAHEAD)
+        return self.inner.state_from(np.concatenate([paper, ahead]), info)
+
+    def record(self, action: np.ndarray) -> None:
+        """Append the applied action to the history; the estimator sees it with the next
+        observation."""
+        self.inner.record(action)
+        self._action = np.asarray(action, np.float64).copy()
 
 
 class KartFullStateTask:
