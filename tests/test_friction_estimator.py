@@ -116,14 +116,15 @@ def test_the_measured_acceleration_is_a_hard_lower_bound():
 
 
 def test_a_sudden_drop_is_followed_and_the_stale_map_is_scaled_down(net):
-    actions = corner(3.0)
-    cfg = FrictionEstimatorConfig(pass_gap=50)
-    est = FrictionEstimator(net, LENGTH, cfg)
+    actions, straight = corner(3.0), np.array([[0.0, 10.0]] * 60)
+    est = FrictionEstimator(net, LENGTH, FrictionEstimatorConfig(pass_gap=50))
     dry = simulate(net, 0.8, actions)
     s_a = drive(est, dry, actions, s0=0.0)  # corner A
     s_b = drive(est, dry, actions, s0=500.0)  # corner B
     for s in (s_a, s_b):
         assert abs(est.value_at(s) - 0.8) <= 0.05
+    drive(est, simulate(net, 0.8, straight), straight, s0=600.0)  # uninformative: nothing moves
+    assert abs(est.value_at(s_a) - 0.8) <= 0.05
     est.restart()
     wet = simulate(net, 0.5, actions)
     s_a = drive(est, wet, actions, s0=0.0)  # corner A again, a lap later, in the wet

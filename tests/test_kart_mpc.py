@@ -10,7 +10,11 @@ import smppi_gym  # noqa: F401
 from smppi_gym.agents import MPCAgent, make_agent
 from smppi_gym.agents.factory import agent_env_kwargs, make_mpc_agent
 from smppi_gym.control import MPPI, SMPPI
-from smppi_gym.envs.kart.task import KartFullStateTask, KartHistoryTask
+from smppi_gym.envs.kart.task import (
+    KartEstimatedFrictionTask,
+    KartFullStateTask,
+    KartHistoryTask,
+)
 from smppi_gym.presets import agent_kind, load_agent_preset, preset_names
 
 KART_ID = "smppi_gym/KartTrack-v0"
@@ -28,6 +32,7 @@ def kart_agent(name, model="learned", cost=None, env_kwargs=None):
     if model == "oracle":  # the friction-aware presets' weights and observation are the learned's
         table.pop("model_options", None)
         table.pop("env_kwargs", None)
+        table.pop("friction_estimator", None)
     if cost is not None:
         table["cost"] = cost
     if env_kwargs is None:
@@ -42,6 +47,8 @@ def test_every_mpc_preset_drives_the_kart(name, model):
     agent, kwargs = kart_agent(name, model)
     assert isinstance(agent, MPCAgent)
     task_type = KartHistoryTask if model == "learned" else KartFullStateTask
+    if model == "learned" and name.endswith("_estimated"):
+        task_type = KartEstimatedFrictionTask
     assert isinstance(agent.task, task_type)
     env = gym.make(KART_ID, **kwargs)
     obs, info = env.reset(seed=0)

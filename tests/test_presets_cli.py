@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 AGENT_PRESETS = [
     *("mppi", "mppi_action_cost", "mppi_sgf_control", "mppi_sgf_noise", "mppi_mu"),
     *("smppi", "smppi_explore", "smppi_last_action", "smppi_no_omega", "smppi_offset"),
-    "smppi_mu",
+    *("smppi_mu", "smppi_estimated", "mppi_estimated"),
     *("sac", "td3", "ppo", "reference_driver", "reference_driver_blind"),
 ]
 ENV_PRESETS = [

@@ -366,9 +366,7 @@ class KartEstimatedFrictionTask:
             self.estimator.reset()
         self._new_episode = False
         xy = paper[3:5]
-        if moved_back or (
-            self._xy is not None and np.hypot(*(xy - self._xy)) > self.jump_distance
-        ):
+        if moved_back or (self._xy is not None and np.hypot(*(xy - self._xy)) > self.jump_distance):
             self._restart()
         s, _, _ = self.course.project(xy[0], xy[1], self._s)
         self._s, self._xy = float(s), xy.copy()
