@@ -5,6 +5,12 @@ The diagnostic behind docs/kart_study.md ("Why the learned-model MPC leaves the 
     python scripts/kart_lap_check.py --agent smppi --scenario validation --seed 0
     python scripts/kart_lap_check.py --agent smppi --integration unbounded --track-margin 1
 
+With a friction-aware preset the env gives the preset's observation; ``--told MU`` overwrites
+the friction it carries with ``MU`` everywhere (the "told a constant" probe). With an
+estimated-friction preset it also prints, per corner pass, the true friction and the mean of
+the estimate the planner read under the car (``estimate``: the script reads the true friction,
+the agent never does).
+
 ``--integration unbounded`` swaps in, for this process only, the first round's reading of
 SMPPI's cumulative integration (``clamp(a_{-1} + cumsum(V) dt)``, the unclipped noise in the
 update, the plan integrated the same way), which winds up past the action bounds (issue #9);
@@ -21,8 +27,10 @@ import gymnasium as gym
 import torch
 
 import smppi_gym  # noqa: F401  (registers the envs)
-from smppi_gym.agents.factory import make_mpc_agent
+from smppi_gym.agents.factory import agent_env_kwargs, make_mpc_agent
 from smppi_gym.control import bounds
+from smppi_gym.envs.kart.geometry import TrackGeometry
+from smppi_gym.envs.kart.scenario import scenario_from_env_kwargs
 from smppi_gym.presets import load_agent_preset
 
 KART_ID = "smppi_gym/KartTrack-v0"
@@ -52,6 +60,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1100)
     parser.add_argument("--integration", default="bounded", choices=["bounded", "unbounded"])
     parser.add_argument("--track-margin", type=float, default=0.0, help="cost.track_margin (m)")
+    parser.add_argument("--samples", type=int, default=None, help="K (default: the preset's)")
+    parser.add_argument("--told", type=float, default=None, help="paper_mu's friction := MU")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.integration == "unbounded":
@@ -59,24 +69,51 @@ def main() -> None:
     _, table = load_agent_preset(args.agent, KART_ID)
     if args.track_margin:
         table = {**table, "cost": {**table.get("cost", {}), "track_margin": args.track_margin}}
-    kwargs = {**SCENARIOS[args.scenario], "n_laps": 1}
-    agent = make_mpc_agent(KART_ID, table, name=args.agent, env_kwargs=kwargs)
+    overrides = {} if args.samples is None else {"num_samples": args.samples}
+    kwargs = agent_env_kwargs(KART_ID, args.agent, {**SCENARIOS[args.scenario], "n_laps": 1})
+    agent = make_mpc_agent(KART_ID, table, name=args.agent, env_kwargs=kwargs, overrides=overrides)
     env = gym.make(KART_ID, **kwargs, max_episode_steps=args.steps)
+    truth = scenario_from_env_kwargs(kwargs)
+    geometry = TrackGeometry(truth.course, truth.friction)
+    estimator = getattr(agent.task, "estimator", None)
     obs, info = env.reset(seed=args.seed)
     agent.reset(seed=args.seed)
     corners: list[int] = []
+    passes: list[dict[str, float]] = []  # one per corner pass: true mu, estimates read
     start, steps_run = time.perf_counter(), 0
     while steps_run < args.steps:
         steps_run += 1
         corner = int(info["corner"])
-        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        if args.told is not None:
+            obs = obs.copy()
+            obs[6:] = args.told
+        action = agent.act(obs, info)
+        if estimator is not None and corner:
+            s = float(agent.task._s)
+            if not passes or passes[-1]["corner"] != corner:
+                passes.append({"corner": corner, "lap": int(info["lap"]), "true": geometry.mu(s)})
+                passes[-1]["read"] = []  # type: ignore[assignment]
+            passes[-1]["read"].append(estimator.value_at(s))  # type: ignore[attr-defined]
+        obs, _, terminated, truncated, info = env.step(action)
         if info["off_track"]:
             corners.append(corner)
         if terminated or truncated:
             break
     summary = {**vars(args), "resets": len(corners), "reset_corners": corners}
     summary |= {"laps": int(info["lap"]), "steps_run": steps_run}
+    summary["lap_time_s"] = env.unwrapped.episode_summary()["mean_lap_time"]  # type: ignore[attr-defined]
     summary["wall_s"] = round(time.perf_counter() - start)
+    if passes:
+        summary["estimate"] = [
+            {
+                "corner": p["corner"],
+                "lap": p["lap"],
+                "true": p["true"],
+                "mean": round(sum(p["read"]) / len(p["read"]), 3),  # type: ignore[arg-type]
+                "last": round(p["read"][-1], 3),  # type: ignore[index]
+            }
+            for p in passes
+        ]
     print(json.dumps(summary))
 
 

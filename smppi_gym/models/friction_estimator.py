@@ -25,9 +25,10 @@ Three pieces (docs/friction_estimation.md gives the reasons and the numbers):
   lowered to ``hi``, else held), so a value only moves on evidence and is kept lap to lap. A
   bin nothing has informed reads the *live* value, the last window's projection (at the start,
   the declared ``prior``): the road just driven is the best guess for road not yet measured.
-  A drop is noticed when a window's ``hi`` lies below ``drop_ratio`` times what an earlier pass
-  wrote there: every bin written before is then scaled by the same ratio (a wet track loses
-  grip everywhere) and stays subject to the next passes' evidence.
+  A drop is noticed when ``drop_votes`` windows in a row, at the limit, estimate less than
+  ``drop_ratio`` times what an earlier pass wrote there: every bin an earlier pass wrote is then
+  scaled by their median ratio (a wet track loses grip everywhere) and stays subject to the
+  next passes' evidence.
 
 The planner reads the map ahead of the car (:meth:`FrictionEstimator.ahead`) at the look-ahead
 points of the ``paper_mu`` observation, in its place.
@@ -77,7 +78,9 @@ class FrictionEstimatorConfig:
         tolerance: hypotheses whose mean window error is within this of the best one are
             consistent with the data (squared output-scale units, summed over v_x, v_y, r).
         bin_length: m of track per map bin.
-        drop_ratio: a window upper bound below this share of an earlier pass's value is a drop.
+        drop_ratio: a window estimate below this share of an earlier pass's value votes for a
+            drop.
+        drop_votes: consecutive votes (windows at the limit) that make a drop.
         pass_gap: steps after which a bin's value counts as an earlier pass's.
         accel_margin: subtracted from the acceleration bound (g units): drag and rolling
             resistance decelerate the car beyond its tyres.
@@ -93,6 +96,7 @@ class FrictionEstimatorConfig:
     tolerance: float = 0.05
     bin_length: float = 2.0
     drop_ratio: float = 0.9
+    drop_votes: int = 5
     pass_gap: int = 300
     accel_margin: float = 0.06
     gravity: float = 9.81
@@ -123,6 +127,8 @@ class FrictionEstimatorConfig:
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
         if not 0.0 < self.drop_ratio <= 1.0:
             raise ValueError(f"drop_ratio must lie in (0, 1], got {self.drop_ratio}")
+        if self.drop_votes < 1:
+            raise ValueError(f"drop_votes must be >= 1, got {self.drop_votes}")
         if self.pass_gap < 1:
             raise ValueError(f"pass_gap must be >= 1 step, got {self.pass_gap}")
 
@@ -190,6 +196,7 @@ class FrictionEstimator:
         self.live = self.config.prior
         self.step = 0
         self.last_verdict: WindowVerdict | None = None
+        self._votes: list[float] = []  # the ratios of the current run of drop votes
         self.restart()
 
     def restart(self) -> None:
@@ -279,21 +286,33 @@ class FrictionEstimator:
         best = float(np.clip(_vertex(self._hyp, mean), lo, hi))
         return WindowVerdict(lo, hi, best, accel, sorted({t.bin for t in scored}))
 
-    def _update_map(self) -> None:
+    def _vote_for_a_drop(self, verdict: WindowVerdict, bins: NDArray[np.int64]) -> None:
+        """A window at the limit whose estimate lies below ``drop_ratio`` times what an earlier
+        pass wrote in its bins votes for a drop; ``drop_votes`` votes in a row make one: every
+        bin an earlier pass wrote is scaled by their median ratio (whatever those passes
+        measured overstates the road now). One window's estimate alone is too noisy for that."""
         c = self.config
+        old = (self.written >= 0) & (self.written < self.step - c.pass_gap)
+        earlier = bins[old[bins]]
+        if not (earlier.size and verdict.bounded(self._hyp)):
+            return
+        ratio = verdict.best / float(np.mean(self.values[earlier]))
+        if ratio >= c.drop_ratio:
+            self._votes.clear()
+            return
+        self._votes.append(ratio)
+        if len(self._votes) >= c.drop_votes:
+            scale = float(np.median(self._votes))
+            self.values[old] = np.maximum(self.values[old] * scale, self._hyp[0])
+            self._votes.clear()
+
+    def _update_map(self) -> None:
         verdict = self._verdict()
         if verdict is None:
             return
         self.last_verdict = verdict
         bins = np.asarray(verdict.bins)
-        earlier = bins[(self.written[bins] >= 0) & (self.written[bins] < self.step - c.pass_gap)]
-        if earlier.size:
-            before = float(np.mean(self.values[earlier]))
-            if verdict.hi < c.drop_ratio * before:
-                # A drop: whatever earlier passes wrote overstates the road now.
-                old = (self.written >= 0) & (self.written < self.step - c.pass_gap)
-                ratio = verdict.hi / before
-                self.values[old] = np.maximum(self.values[old] * ratio, self._hyp[0])
+        self._vote_for_a_drop(verdict, bins)
         if verdict.bounded(self._hyp):
             self.values[bins] = verdict.best
         else:  # a bound only: move what lies outside it, hold the rest

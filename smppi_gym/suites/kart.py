@@ -220,7 +220,7 @@ def _estimated_parts(
     # Its own float64 copy: the planner's copy is cast to the rollout's dtype.
     estimator = FrictionEstimator(copy.deepcopy(net).double(), course.length, config)
     parts = _learned_parts(request, params, cost, net)
-    task = KartEstimatedFrictionTask(parts.task.history, estimator, course, dt=params.control_dt)
+    task = KartEstimatedFrictionTask(net.history, estimator, course, dt=params.control_dt)
     return MPCParts(task, parts.dynamics, cost, rollout=parts.rollout, blocked_rollout=True)
 
 
