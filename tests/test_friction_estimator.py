@@ -111,7 +111,7 @@ def test_the_measured_acceleration_is_a_hard_lower_bound():
     est2 = FrictionEstimator(Blind(), LENGTH, FrictionEstimatorConfig(prior=0.8))
     est2.observe(200.0, np.array([10.15, 0.0, 0.4]), None)
     est2.observe(201.0, np.array([9.85, 0.0, 0.4]), np.array([1.0, 5.0]))
-    assert est2._accel[-1] == pytest.approx(np.hypot(3.0, 4.0) / 9.81 - 0.06, abs=1e-9)
+    assert est2.floor[est2.bin_of(200.0)] == pytest.approx(np.hypot(3.0, 4.0) / 9.81 - 0.06)
     assert est2.value_at(200.0) == 0.8 and not est2.measured().any()
 
 

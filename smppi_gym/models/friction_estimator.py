@@ -96,7 +96,7 @@ class FrictionEstimatorConfig:
     tolerance: float = 0.05
     bin_length: float = 2.0
     drop_ratio: float = 0.9
-    drop_votes: int = 5
+    drop_votes: int = 10
     pass_gap: int = 300
     accel_margin: float = 0.06
     gravity: float = 9.81
@@ -145,13 +145,12 @@ class _Transition:
 
 @dataclass
 class WindowVerdict:
-    """What the last informative window said: the consistent interval and the acceleration
-    bound (``lo`` already includes it)."""
+    """What the last informative window said: the consistent interval of the hypotheses, the
+    best one (refined between grid points) and the bins it informs."""
 
     lo: float
     hi: float
     best: float
-    accel_bound: float
     bins: list[int] = field(default_factory=list)
 
     def bounded(self, hypotheses: FloatArray) -> bool:
@@ -193,6 +192,12 @@ class FrictionEstimator:
         self.values = np.full(self.n_bins, self.config.prior)
         self.written = np.full(self.n_bins, -1, dtype=np.int64)
         """Step at which each bin was last written, -1: never."""
+        self.estimated = np.full(self.n_bins, -1, dtype=np.int64)
+        """Step at which a window at the limit last wrote each bin (an estimate, not a
+        bound), -1: never."""
+        self.floor = np.zeros(self.n_bins)
+        """The acceleration bound measured in each bin on its latest pass."""
+        self.floor_step = np.full(self.n_bins, -1, dtype=np.int64)
         self.live = self.config.prior
         self.step = 0
         self.last_verdict: WindowVerdict | None = None
@@ -204,7 +209,6 @@ class FrictionEstimator:
         map."""
         self._pairs: deque[FloatArray] = deque(maxlen=self.model.history)
         self._window: deque[_Transition] = deque(maxlen=self.config.window)
-        self._accel: deque[float] = deque(maxlen=self.config.window)
         self._last: tuple[float, FloatArray] | None = None
 
     def bin_of(self, s: float) -> int:
@@ -236,16 +240,20 @@ class FrictionEstimator:
             return
         s_prev, v_prev = last
         self._pairs.append(np.concatenate([v_prev, np.asarray(action, np.float64).reshape(2)]))
-        bound = self._accel_bound(v_prev, velocity)
-        self._accel.append(bound)
-        self._raise_to(self.bin_of(s_prev), bound)
+        self._raise_to(self.bin_of(s_prev), self._accel_bound(v_prev, velocity))
         if len(self._pairs) < self.model.history:
             return
         self._window.append(self._score(np.concatenate(self._pairs), velocity - v_prev, s_prev))
         self._update_map()
 
     def _raise_to(self, b: int, bound: float) -> None:
-        """The hard bound: bin ``b`` holds at least ``bound`` (capped at the bank's top)."""
+        """The hard bound, bin by bin (a window spans several bins, and the grip used in one
+        says nothing of the next): bin ``b`` holds at least the largest ``bound`` of its
+        latest pass (capped at the bank's top)."""
+        if self.step - self.floor_step[b] > self.config.pass_gap:
+            self.floor[b] = bound
+        self.floor[b] = max(self.floor[b], bound)
+        self.floor_step[b] = self.step
         if bound > self.value_at(b * self.config.bin_length):
             self.values[b] = min(bound, float(self._hyp[-1]))
             self.written[b] = self.step
@@ -280,20 +288,21 @@ class FrictionEstimator:
             return None
         mean = np.mean([t.errors for t in scored], axis=0)
         consistent = np.flatnonzero(mean <= mean.min() + c.tolerance)
-        accel = max(self._accel)
-        lo = max(float(self._hyp[consistent[0]]), accel)
-        hi = min(max(float(self._hyp[consistent[-1]]), lo), float(self._hyp[-1]))
+        lo, hi = float(self._hyp[consistent[0]]), float(self._hyp[consistent[-1]])
         best = float(np.clip(_vertex(self._hyp, mean), lo, hi))
-        return WindowVerdict(lo, hi, best, accel, sorted({t.bin for t in scored}))
+        return WindowVerdict(lo, hi, best, sorted({t.bin for t in scored}))
 
     def _vote_for_a_drop(self, verdict: WindowVerdict, bins: NDArray[np.int64]) -> None:
         """A window at the limit whose estimate lies below ``drop_ratio`` times what an earlier
-        pass wrote in its bins votes for a drop; ``drop_votes`` votes in a row make one: every
+        pass estimated at the limit in its bins votes for a drop (a bound written there says
+        too little: a window across a change of friction can refute every hypothesis but the
+        top one); ``drop_votes`` votes in a row make one: every
         bin an earlier pass wrote is scaled by their median ratio (whatever those passes
         measured overstates the road now). One window's estimate alone is too noisy for that."""
         c = self.config
         old = (self.written >= 0) & (self.written < self.step - c.pass_gap)
-        earlier = bins[old[bins]]
+        estimated = (self.estimated >= 0) & (self.estimated < self.step - c.pass_gap)
+        earlier = bins[estimated[bins]]
         if not (earlier.size and verdict.bounded(self._hyp)):
             return
         ratio = verdict.best / float(np.mean(self.values[earlier]))
@@ -315,10 +324,17 @@ class FrictionEstimator:
         self._vote_for_a_drop(verdict, bins)
         if verdict.bounded(self._hyp):
             self.values[bins] = verdict.best
+            self.estimated[bins] = self.step
         else:  # a bound only: move what lies outside it, hold the rest
             current = self.values[bins].copy()
             current[self.written[bins] < 0] = self.live
             self.values[bins] = np.clip(current, verdict.lo, verdict.hi)
+        recent = self.step - self.floor_step[bins] <= self.config.pass_gap
+        self.values[bins] = np.where(
+            recent,
+            np.maximum(self.values[bins], np.minimum(self.floor[bins], self._hyp[-1])),
+            self.values[bins],
+        )
         self.written[bins] = self.step
         self.live = float(self.values[bins[-1]])
 
