@@ -62,6 +62,7 @@ def main() -> None:
     parser.add_argument("--track-margin", type=float, default=0.0, help="cost.track_margin (m)")
     parser.add_argument("--samples", type=int, default=None, help="K (default: the preset's)")
     parser.add_argument("--told", type=float, default=None, help="paper_mu's friction := MU")
+    parser.add_argument("--laps", type=int, default=1, help="n_laps (--steps: the total)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.integration == "unbounded":
@@ -70,7 +71,9 @@ def main() -> None:
     if args.track_margin:
         table = {**table, "cost": {**table.get("cost", {}), "track_margin": args.track_margin}}
     overrides = {} if args.samples is None else {"num_samples": args.samples}
-    kwargs = agent_env_kwargs(KART_ID, args.agent, {**SCENARIOS[args.scenario], "n_laps": 1})
+    kwargs = agent_env_kwargs(
+        KART_ID, args.agent, {**SCENARIOS[args.scenario], "n_laps": args.laps}
+    )
     agent = make_mpc_agent(KART_ID, table, name=args.agent, env_kwargs=kwargs, overrides=overrides)
     env = gym.make(KART_ID, **kwargs, max_episode_steps=args.steps)
     truth = scenario_from_env_kwargs(kwargs)
@@ -101,7 +104,8 @@ def main() -> None:
             break
     summary = {**vars(args), "resets": len(corners), "reset_corners": corners}
     summary |= {"laps": int(info["lap"]), "steps_run": steps_run}
-    summary["lap_time_s"] = env.unwrapped.episode_summary()["mean_lap_time"]  # type: ignore[attr-defined]
+    episode = env.unwrapped.episode_summary()  # type: ignore[attr-defined]
+    summary["lap_time_s"], summary["lap_times_s"] = episode["mean_lap_time"], episode["lap_times"]
     summary["wall_s"] = round(time.perf_counter() - start)
     if passes:
         summary["estimate"] = [
