@@ -52,3 +52,9 @@ def test_sampling_core_example_controls_its_system():
     # The SMPPI example drives its double integrator from x = 1 towards the origin.
     assert abs(float(namespace["state"][0])) < 0.2
     assert isinstance(namespace["state"], torch.Tensor)
+
+
+def test_the_readme_is_a_five_minute_read():
+    """The front page stays short (at most 250 lines); the details live in docs/."""
+    lines = README.read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 250, f"README.md has {len(lines)} lines"
