@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import functools
+import sys
+from collections.abc import Mapping, Sequence
 from typing import Any, NoReturn
 
 DISTINCT = ("seeds", "tuning_seeds", "history")
@@ -72,6 +74,13 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
             check_output_path(args.out, is_file=args.command in FILE_OUT)
         except ValueError as err:
             parser.error(f"argument {err}")
+
+
+def failed_status(failures: Sequence[Mapping[str, str]]) -> int:
+    """Print one ``FAILED episode`` line per failure (stderr); the exit status: 1 if any."""
+    for failure in failures:
+        print(f"FAILED episode {failure['episode_id']}: {failure['error']}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 BACKEND_HELP = "where episodes run: local worker processes, or ray (Ray tasks)"

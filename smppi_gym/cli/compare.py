@@ -11,6 +11,7 @@ from typing import Any
 from smppi_gym.cli.arguments import (
     BACKEND_HELP,
     add_trusted_flag,
+    failed_status,
     nonneg_int,
     positive_int,
     shipped,
@@ -45,9 +46,7 @@ def _compare(args: argparse.Namespace) -> int:
     )
     for line in result.warnings:
         print(f"WARNING: {line}", file=sys.stderr)
-    for failure in result.failures:
-        print(f"FAILED episode {failure['episode_id']}: {failure['error']}", file=sys.stderr)
-    return 1 if result.failures else 0
+    return failed_status(result.failures)
 
 
 def add_compare(sub: Any) -> None:

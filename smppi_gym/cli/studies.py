@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ from typing import Any
 from smppi_gym.cli.arguments import (
     BACKEND_HELP,
     add_trusted_flag,
+    failed_status,
     nonneg_float,
     nonneg_int,
     positive_int,
@@ -142,9 +142,7 @@ def _kart_study(args: argparse.Namespace) -> int:
         f"wrote {out / args.scenario}/episodes.csv, table.md and {len(result.figures)} figures "
         f"in {time.perf_counter() - start:.0f} s"
     )
-    for failure in result.failures:
-        print(f"FAILED episode {failure['episode_id']}: {failure['error']}", file=sys.stderr)
-    return 1 if result.failures else 0
+    return failed_status(result.failures)
 
 
 def add_pendulum_study(sub: Any) -> None:
