@@ -21,12 +21,18 @@ has no floor: it is no network).
 (``one_torch_thread=False``; the row's method ends in ``/torch-threads``) to show what
 :func:`smppi_gym.parallel.one_torch_thread` buys, side by side in the same rounds.
 
+``--tail N`` measures instead the tail a 10 Hz loop meets: each agent drives the validation
+scenario in closed loop from a standing start for N consecutive acts (its own actions, not the
+reference driver's), and the table gives p50, p95, p99 and max of those acts and the fraction
+over 100 ms (the control period), with the load average before and after.
+
 Usage::
 
     python benchmarks/bench_kart_mpc.py          # K in {1000, 10000}, both learned models
     python benchmarks/bench_kart_mpc.py --models oracle oracle-compiled --samples 2000 10000
     python benchmarks/bench_kart_mpc.py --threads 1 --rounds 5 --out runs/bench/kart_mpc.json
     python benchmarks/bench_kart_mpc.py --models paper --samples 10000 --with-torch-threads
+    python benchmarks/bench_kart_mpc.py --models mu --samples 10000 --tail 300
 """
 
 from __future__ import annotations
@@ -187,6 +193,62 @@ def time_acts(
     return times, rates
 
 
+PERIOD_S = 0.1
+"""The control period of KartTrack-v0 (10 Hz): an act longer than this misses its deadline."""
+
+
+def tail_acts(agent: Any, model: str, steps: int) -> list[float]:
+    """The wall time (s) of each of ``steps`` consecutive acts of ``agent`` driving the
+    validation scenario in closed loop from a standing start (after one warm-up act)."""
+    env = gym.make(KART_ID, scenario="validation", observation=observation_of(model))
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    agent.act(obs, info)  # warm-up: the first call allocates the buffers
+    agent.reset(seed=0)
+    seconds = []
+    for _ in range(steps):
+        start = time.perf_counter()
+        action = agent.act(obs, info)
+        seconds.append(time.perf_counter() - start)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            obs, info = env.reset(seed=0)
+    env.close()
+    return seconds
+
+
+def tail_row(seconds: list[float]) -> dict[str, float]:
+    """p50, p95, p99 and max (ms) of ``seconds`` and the fraction over :data:`PERIOD_S`."""
+    ms = 1e3 * np.asarray(seconds)
+    p50, p95, p99 = np.percentile(ms, [50, 95, 99])
+    return {
+        "acts": len(ms),
+        "p50_ms": float(p50),
+        "p95_ms": float(p95),
+        "p99_ms": float(p99),
+        "max_ms": float(ms.max()),
+        "over_period": float(np.mean(ms > 1e3 * PERIOD_S)),
+    }
+
+
+def run_tail(agents: dict[tuple[str, str, int], Any], steps: int) -> list[dict[str, Any]]:
+    """:func:`tail_row` of each agent's closed-loop acts, printed as a table."""
+    rows = []
+    print("| method | model | K | acts | p50 ms | p95 ms | p99 ms | max ms | over 100 ms |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (method, model, k), agent in agents.items():
+        row = {"method": method, "model": model, "num_samples": k}
+        row.update(tail_row(tail_acts(agent, model, steps)))
+        rows.append(row)
+        print(
+            f"| {method} | {model} | {k} | {row['acts']} | {row['p50_ms']:.1f} | "
+            f"{row['p95_ms']:.1f} | {row['p99_ms']:.1f} | {row['max_ms']:.1f} | "
+            f"{100 * row['over_period']:.1f} % |",
+            flush=True,
+        )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, nargs="+", default=[1000, 10000])
@@ -195,9 +257,30 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--with-torch-threads", action="store_true")
+    parser.add_argument("--tail", type=int, metavar="N", help="N closed-loop acts per agent")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.tail is not None:
+        agents = {
+            (method, model, k): build(method, k, model)
+            for method in args.methods
+            for model in args.models
+            for k in args.samples
+        }
+        load_before = os.getloadavg()
+        rows = run_tail(agents, args.tail)
+        meta = {
+            "threads": args.threads,
+            "machine": platform.node(),
+            "load_before": load_before,
+            "load_after": os.getloadavg(),
+        }
+        print(f"threads {args.threads}, load {meta['load_before']} -> {meta['load_after']}")
+        if args.out is not None:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+        return
     kinds = sorted({observation_of(m) for m in args.models})
     obs = {kind: observations(args.rounds + 2, 30, kind) for kind in kinds}
     agents = {
