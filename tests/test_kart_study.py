@@ -344,16 +344,41 @@ def test_training_wrapper_hook_and_its_errors():
         load_wrapper("smppi_gym.suites.kart_friction:Nope")
 
 
-def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction():
+def test_grid_draws_stay_on_the_grid_and_off_the_validation_corners():
+    held = held_out_profiles()
+    grid = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+    rng = np.random.default_rng(0)
+    drawn = [draw_friction(rng, (0.3, 1.0), (0.3, 1.0), held, 0.1, 0.1) for _ in range(200)]
+    values = [mu for corners, base in drawn for mu in (*corners, base)]
+    assert set(values) == set(grid)  # exactly the grid's values (0.3 + 0.1 is 0.4), all of them
+    assert not set(values) & set(held[0, :6].tolist())
+    with pytest.raises(ValueError, match=r"grid_step 0\.3 must divide corner_mu's range"):
+        draw_friction(rng, (0.3, 1.0), (0.3, 1.0), held, 0.1, 0.3)
+
+
+def test_a_grid_through_a_validation_corner_value_is_refused():
+    # 0.35 + k * 0.1 passes 0.45 ... 0.95: every validation corner would be trained on
+    with pytest.raises(ValueError, match=r"held-out corner friction \[0\.45, 0\.55"):
+        RandomCornerFriction(gym.make(KART_ID), corner_mu=(0.35, 0.95), grid_step=0.1)
+    with pytest.raises(ValueError, match="grid_step must be a number > 0"):
+        RandomCornerFriction(gym.make(KART_ID), corner_mu=(0.3, 1.0), grid_step=0.0)
+    with pytest.raises(ValueError, match=r"must divide base_mu's range"):
+        RandomCornerFriction(gym.make(KART_ID), base_mu=(0.6, 1.0), grid_step=0.3)
+
+
+@pytest.mark.parametrize("preset", ["sac", "sac_heldout"])
+def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction(preset):
     """The frictions the SAC preset's training env really drives on (reset after reset, as
     `train-rl` builds it) and its selection env's: none within 0.1 (max-norm over the six corners
-    and the base) of the validation profile, and the wrapper that draws them holds it out."""
+    and the base) of the validation profile, and the wrapper that draws them holds it out;
+    sac_heldout's draw every value from {0.3, 0.4, ..., 1.0}, so no corner ever takes a
+    validation corner's value."""
     pytest.importorskip("stable_baselines3")
     from smppi_gym.control.config import config_from_dict
     from smppi_gym.presets import load_agent_preset
     from smppi_gym.rl import TrainingConfig, make_training_env
 
-    _, table = load_agent_preset("sac", KART_ID)
+    _, table = load_agent_preset(preset, KART_ID)
     assert "scenario" not in table["env_kwargs"]  # the env preset sets the reported friction
     cfg = config_from_dict(TrainingConfig, dict(table["training"]), source="training")
     validation = held_out_profiles(("validation",))[0]
@@ -376,6 +401,11 @@ def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction():
         driven.append((env.unwrapped.friction, distance(env)))
     assert len({f for f, _ in driven}) == 20  # a fresh draw at every reset
     assert min(d for _, d in driven) >= 0.1
+    if preset == "sac_heldout":
+        grid = {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0}
+        values = {mu for f, _ in driven for mu in (*f.corner_mu, f.base_mu)}
+        assert values <= grid and len(values) == len(grid)
+        assert not values & set(validation[:6].tolist())
     evaluation = gym.make(KART_ID, **{**table["env_kwargs"], **cfg.eval_env_kwargs})
     assert distance(evaluation) >= 0.1
 
