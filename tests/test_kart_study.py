@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-import smppi_gym  # noqa: F401
+import smppi_gym
 from smppi_gym.cli import main
 from smppi_gym.envs.kart.friction import friction_profile
 from smppi_gym.runner.episodes import run_spec
@@ -555,3 +555,22 @@ def test_the_study_env_ignores_the_seed_so_one_baseline_run_stands_for_all():
         env.close()
         traces.append(np.concatenate([np.ravel(x) for x in trace]))
     np.testing.assert_array_equal(traces[0], traces[1])
+
+
+@pytest.mark.parametrize(
+    ("preset", "policy"), [("sac", "kart_track_sac"), ("sac_heldout", "kart_track_sac_heldout")]
+)
+def test_a_shipped_kart_sac_was_trained_as_its_preset_says(preset, policy):
+    """The shipped policy's metadata is its preset's recipe, key by key (friction draw included),
+    and names the file's own sha256: retraining the preset retrains that policy."""
+    from smppi_gym.presets import load_agent_preset
+    from smppi_gym.weight_files import file_sha256
+
+    _, table = load_agent_preset(preset, KART_ID)
+    assert table["policy"] == policy
+    folder = Path(smppi_gym.__file__).parent / "policies"
+    meta = json.loads((folder / f"{policy}.json").read_text())
+    assert meta["weights_sha256"] == file_sha256(folder / f"{policy}.pt")
+    assert meta["env_kwargs"] == table["env_kwargs"] and meta["algo"] == table["algo"]
+    assert {k: meta["hyperparams"][k] for k in table["hyperparams"]} == table["hyperparams"]
+    assert {k: meta["training"][k] for k in table["training"]} == table["training"]
