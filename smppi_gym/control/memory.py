@@ -49,10 +49,10 @@ def act_memory_bytes(
     difference in an action-difference cost, ``action_diff_weight`` or ``omega``) and of the
     rollout's ``per_step`` floats, plus its ``per_sample`` floats, at ``dtype``'s size."""
     if isinstance(config, MPPIConfig):
-        buffers, smoothing = 2, config.action_diff_weight
+        buffers, field, smoothing = 2, "action_diff_weight", config.action_diff_weight
     else:
-        buffers, smoothing = 3, config.omega
-    buffers += bool(np.any(_float_array("smoothing weight", smoothing)))
+        buffers, field, smoothing = 3, "omega", config.omega
+    buffers += bool(np.any(_float_array(field, smoothing)))  # the error names the config field
     k, t = config.num_samples, config.horizon
     floats = k * (t * (buffers * action_dim + rollout.per_step) + rollout.per_sample)
     return floats * torch.empty((), dtype=dtype).element_size()
