@@ -7,6 +7,24 @@ from typing import Any
 
 import numpy as np
 
+TINY_ENV = """env_id = "smppi_gym/PendulumSwingUp-v0"
+steps = {steps}
+seeds = [0]
+reset_options = [{{ theta_dot = 0.5 }}]
+"""
+"""A one-episode pendulum env preset (``.format(steps=N)``) for the runner tests."""
+TINY_MPPI = """[default]
+controller = "mppi"
+label = "MPPI"
+model = "analytic"
+[default.config]
+num_samples = 16
+horizon = 5
+action_low = -2.0
+action_high = 2.0
+"""
+"""A small MPPI agent preset on the analytic pendulum for the runner tests."""
+
 
 class FlakyAgent:
     """Constant torque; on ``bad_seed`` it raises (``mode="raise"``) or kills its process."""

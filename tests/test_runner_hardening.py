@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from compare_helpers import TINY_ENV as ENV
+from compare_helpers import TINY_MPPI as MPPI
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -14,25 +16,10 @@ from smppi_gym.cli import main
 from smppi_gym.compare import NonFiniteCommandsWarning, run_comparison
 from smppi_gym.runner.backends import Execution
 
-ENV = """env_id = "smppi_gym/PendulumSwingUp-v0"
-steps = {steps}
-seeds = [0]
-reset_options = [{{ theta_dot = 0.5 }}]
-"""
 NAN_MPC = """[default]
 kind = "python"
 label = "NaN model"
 entry_point = "compare_helpers:make_nan_mpc"
-"""
-MPPI = """[default]
-controller = "mppi"
-label = "MPPI"
-model = "analytic"
-[default.config]
-num_samples = 16
-horizon = 5
-action_low = -2.0
-action_high = 2.0
 """
 
 

@@ -15,27 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from compare_helpers import TINY_ENV as ENV
+from compare_helpers import TINY_MPPI as MPPI
 
 from smppi_gym.cli import main
 from smppi_gym.compare import run_comparison
 
 ROOT = Path(__file__).resolve().parent.parent
 POLICIES = ROOT / "smppi_gym" / "policies"
-ENV = """env_id = "smppi_gym/PendulumSwingUp-v0"
-steps = {steps}
-seeds = [0]
-reset_options = [{{ theta_dot = 0.5 }}]
-"""
-MPPI = """[default]
-controller = "mppi"
-label = "MPPI"
-model = "analytic"
-[default.config]
-num_samples = 16
-horizon = 5
-action_low = -2.0
-action_high = 2.0
-"""
 FLAKY = """[default]
 kind = "python"
 label = "flaky"
