@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,7 +30,10 @@ class EpisodeRecord:
             while the actions stay finite (and look perfectly smooth).
         nominal_plans: ``(N, T, m)`` the updated plan of each step, for chattering plots
             (SMPPI: the action sequence A), when ``keep_plans``.
-        infos: the last info dict.
+        trace: per step, each value the agent's ``trace()`` reports after its act (an
+            estimated-friction MPC agent: the friction it estimates under the car) and, as
+            ``info:<key>``, each of ``info_keys`` of the info the act was given; ``(N,)`` each.
+        final_info: the last info dict.
     """
 
     observations: np.ndarray
@@ -40,6 +44,7 @@ class EpisodeRecord:
     effective_sample_size: np.ndarray
     all_nonfinite: np.ndarray
     nominal_plans: np.ndarray | None
+    trace: dict[str, np.ndarray] = field(default_factory=dict)
     final_info: dict[str, Any] = field(default_factory=dict)
 
 
@@ -53,13 +58,17 @@ def run_episode(
     keep_plans: bool = False,
     agent_seed: int | None = None,
     stop_on_done: bool = True,
+    info_keys: Sequence[str] = (),
 ) -> EpisodeRecord:
     """Reset ``env`` (``seed``, ``options``) and ``agent`` (``agent_seed``, default ``seed``) and
-    run until termination, truncation or ``max_steps``."""
+    run until termination, truncation or ``max_steps``; ``info_keys``: the info values to trace
+    (:attr:`EpisodeRecord.trace`)."""
     obs, info = env.reset(seed=seed, options=options)
     agent.reset(seed if agent_seed is None else agent_seed)
     observations, actions, costs, times, states, ess, plans = [obs], [], [], [], [], [], []
     nonfinite: list[bool] = []
+    trace: dict[str, list[float]] = {}
+    agent_trace = getattr(agent, "trace", None)
     if "state" in info:
         states.append(np.asarray(info["state"]).copy())
     step = 0
@@ -67,6 +76,10 @@ def run_episode(
         start = time.perf_counter()
         action = agent.act(obs, info)
         times.append(time.perf_counter() - start)
+        traced = {f"info:{key}": float(info[key]) for key in info_keys}
+        traced |= agent_trace() if callable(agent_trace) else {}
+        for key, value in traced.items():
+            trace.setdefault(key, []).append(value)
         diag = getattr(agent, "diagnostics", None)
         ess.append(diag.effective_sample_size if diag is not None else np.nan)
         nonfinite.append(bool(getattr(diag, "all_nonfinite", False)))
@@ -91,5 +104,6 @@ def run_episode(
         effective_sample_size=np.asarray(ess, dtype=np.float64),
         all_nonfinite=np.asarray(nonfinite, dtype=bool),
         nominal_plans=np.asarray(plans) if plans else None,
+        trace={key: np.asarray(values, dtype=np.float64) for key, values in trace.items()},
         final_info=info,
     )

@@ -269,6 +269,7 @@ def test_row_reports_physical_smoothness_and_plan_change(quick_mpc_episode):
     assert row["da_steer_rad"] == pytest.approx(np.abs(np.diff(a[:, 0])).mean())
     assert row["plan_change_steer"] > 0 and row["act_ms_median"] > 0
     assert row["model"] == "learned" and row["steps"] == 150
+    assert row["lap_times_s"] == "[]"  # 15 s: no lap finished
     provenance = (row["scenario"], row["weights"], row["track_margin_m"], row["tuning"])
     assert provenance == ("kart_study", "vehicle_mlp", 0.0, "preset")
 
@@ -476,6 +477,9 @@ def test_a_cheap_configuration_laps_and_a_controller_blind_to_its_costs_does_not
     lap = _one_lap_terminating(ONE_LAP)
     assert lap.scores["laps"] == 1 and lap.scores["resets"] == 0
     assert 91.4 < lap.scores["lap_time_mean_s"] < 110.0  # 91.4 s: the lap at the 40 km/h cap
+    # the CSV row lists that lap's time (the per-lap column the pooled lap means come from)
+    (lap_time,) = json.loads(study.episode_row(lap)["lap_times_s"])
+    assert lap_time == pytest.approx(lap.scores["lap_time_mean_s"], abs=1e-3)
 
     def uniform(self, costs):
         return torch.full_like(costs, 1.0 / costs.numel()), False

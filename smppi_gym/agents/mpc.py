@@ -74,6 +74,12 @@ class MPCAgent:
     def diagnostics(self) -> Diagnostics | None:
         return self.controller.diagnostics
 
+    def trace(self) -> dict[str, float]:
+        """What the task reports of its last planning state, for the episode's record (an
+        estimated-friction task: its friction estimate under the car); empty for most."""
+        task_trace = getattr(self.task, "trace", None)
+        return task_trace() if callable(task_trace) else {}
+
     def reset(self, seed: int | None = None) -> None:
         self.controller.reset(seed)
         self.task.reset()

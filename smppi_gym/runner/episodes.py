@@ -39,6 +39,9 @@ class EpisodeResult:
         nonfinite_commands: how many ``act`` calls found no finite sample cost
             (``diagnostics.all_nonfinite``: the controller kept its old plan). Non-zero means
             the agent's model or cost failed and its smoothness numbers say nothing.
+        trace: the episode record's per-step trace (:attr:`~smppi_gym.evaluation.
+            EpisodeRecord.trace`: the agent's reports and the info values the env's suite
+            names in :attr:`~smppi_gym.suites.Suite.trace_info`), ``(N,)`` each.
     """
 
     spec: EpisodeSpec
@@ -53,6 +56,11 @@ class EpisodeResult:
     scores: dict[str, float] = field(default_factory=dict)
     env_summary: dict[str, Any] | None = None
     nonfinite_commands: int = 0
+    trace: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+TRACE_PREFIX = "trace/"
+"""The npz key prefix of a trace array (:attr:`EpisodeResult.trace`)."""
 
 
 def env_sample_rate(env: Any) -> float:
@@ -90,6 +98,7 @@ def run_spec(spec: EpisodeSpec, *, trusted: bool = False) -> EpisodeResult:
     from smppi_gym.evaluation import run_episode
 
     torch.set_num_threads(1)
+    suite = find_suite(spec.env_id)
     env = gym.make(spec.env_id, **spec.env_kwargs)
     try:
         agent = make_agent_from_table(
@@ -110,6 +119,7 @@ def run_spec(spec: EpisodeSpec, *, trusted: bool = False) -> EpisodeResult:
             max_steps=spec.steps,
             keep_plans=is_mpc,
             stop_on_done=spec.stop_on_done,
+            info_keys=suite.trace_info if suite is not None else (),
         )
         wall = time.perf_counter() - start
         space = env.action_space
@@ -134,8 +144,8 @@ def run_spec(spec: EpisodeSpec, *, trusted: bool = False) -> EpisodeResult:
             json.loads(json.dumps(env_summary, default=float)) if env_summary is not None else None
         ),
         nonfinite_commands=int(np.count_nonzero(rec.all_nonfinite)),
+        trace=rec.trace,
     )
-    suite = find_suite(spec.env_id)
     if suite is not None and suite.score is not None:
         result.scores = suite.score(result)
     return result
@@ -160,6 +170,8 @@ def save_episode(folder: Path, episode: EpisodeResult) -> Path:
     arrays["meta"] = np.array(json.dumps(meta, default=float))
     if episode.states is not None:
         arrays["states"] = np.asarray(episode.states, dtype=np.float64)
+    for key, values in episode.trace.items():
+        arrays[TRACE_PREFIX + key] = np.asarray(values, dtype=np.float64)
     buf = io.BytesIO()
     np.savez(buf, **arrays)  # type: ignore[arg-type]
     return write_atomic(path, lambda f: f.write(buf.getvalue()), fsync=True)
@@ -183,6 +195,11 @@ def load_episode(path: Path) -> EpisodeResult:
                 scores=dict(meta["scores"]),
                 env_summary=meta["env_summary"],
                 nonfinite_commands=int(meta.get("nonfinite_commands", 0)),
+                trace={
+                    k.removeprefix(TRACE_PREFIX): data[k]
+                    for k in data.files
+                    if k.startswith(TRACE_PREFIX)
+                },
             )
     except Exception as err:
         raise ValueError(f"{path}: unreadable episode file ({err})") from err

@@ -9,9 +9,11 @@ be writing there then."""
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -182,6 +184,17 @@ def write_atomic(path: Path, write: Callable[[IO[bytes]], Any], *, fsync: bool =
 def write_text(path: Path, text: str) -> Path:
     """``path`` with ``text`` (UTF-8), written through :func:`write_atomic`."""
     return write_atomic(path, lambda f: f.write(text.encode()))
+
+
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """``rows`` (dicts with the same keys, in the first row's order) as CSV, written through
+    :func:`write_atomic` into ``path``'s folder (made if missing)."""
+    make_folder(path.parent)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(rows[0].keys()))
+    writer.writeheader()
+    writer.writerows(rows)
+    return write_text(path, text.getvalue())
 
 
 def save_figure(fig: Any, path: Path, **savefig: Any) -> Path:

@@ -13,8 +13,6 @@ from the reported ones), ranked by the score declared in :func:`tuning_score` or
 
 from __future__ import annotations
 
-import csv
-import io
 import itertools
 import json
 import math
@@ -29,7 +27,7 @@ from smppi_gym.envs.kart.vehicle import VehicleParams
 from smppi_gym.presets import EnvPreset, agent_kind, load_agent_preset, load_env_preset
 from smppi_gym.runner.backends import run_episodes
 from smppi_gym.runner.episodes import EpisodeResult
-from smppi_gym.runner.outputs import EpisodesFailed, make_folder, remove_outputs, write_text
+from smppi_gym.runner.outputs import EpisodesFailed, remove_outputs, write_csv, write_text
 from smppi_gym.runner.provenance import GRID_TUNING, provenance, tuning_label
 from smppi_gym.runner.specs import EpisodeSpec, check_seeds, check_steps
 from smppi_gym.runner.specs import make_specs as runner_specs
@@ -295,6 +293,7 @@ def episode_row(
         "seed": spec.seed,
         "steps": len(episode.actions),
         **{k: scores[k] for k in ("laps", "resets", "lap_time_mean_s")},
+        "lap_times_s": json.dumps([round(t, 3) for t in summary.get("lap_times", [])]),
         **{f"C{c}_s": scores[f"C{c}_s"] for c in CORNERS},
     }
     for key, value in corner_extremes(summary).items():
@@ -379,16 +378,6 @@ def _run(
         listed = "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
         raise EpisodesFailed(f"every study episode failed: {listed}")
     return episodes, failures
-
-
-def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
-    """``rows`` (dicts with the same keys) as CSV, written atomically."""
-    make_folder(path.parent)
-    text = io.StringIO(newline="")
-    writer = csv.DictWriter(text, fieldnames=list(rows[0].keys()))
-    writer.writeheader()
-    writer.writerows(rows)
-    write_text(path, text.getvalue())
 
 
 def tune(
@@ -526,6 +515,7 @@ def run_study(
     and, with ``gif``, ``kart_mppi_smppi.gif`` (MPPI and SMPPI through C1-C2, learned model).
     ``tuned`` names the tuning file ``overrides`` came from (the rows' ``tuning`` column;
     ``None`` with overrides: ``overrides``)."""
+    from smppi_gym.studies.kart_estimation import write_estimates
     from smppi_gym.suites.kart_study_figures import write_side_by_side_gif
 
     preset = study_preset(scenario, size, seeds)
@@ -553,6 +543,7 @@ def run_study(
         )
     write_text(folder / "table.md", table)
     figures = write_figures(episodes, folder, scenario)
+    figures += write_estimates(episodes, folder)
     pair = gif_pair(episodes, "learned") or gif_pair(episodes, "oracle")
     if gif and pair:
         figures.append(

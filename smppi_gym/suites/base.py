@@ -108,6 +108,10 @@ class Suite:
     """What this env's agents add to a results row's provenance from their resolved table (the
     kart: the default vehicle model's weights, the cost's track margin); see
     :func:`smppi_gym.runner.provenance.provenance`."""
+    trace_info: tuple[str, ...] = ()
+    """The info values an episode of this env records at every step (the kart: where the car
+    is, the friction under it, the corner and the lap), for evaluations that may know what
+    the agent does not (:attr:`smppi_gym.runner.episodes.EpisodeResult.trace`)."""
 
 
 _SUITES: dict[str, Suite] = {}

@@ -348,5 +348,6 @@ SUITE = register_suite(
         default_agents=("mppi", "smppi", "sac"),
         action_labels=("steering-wheel angle (rad)", "desired speed (m/s)"),
         provenance=provenance,
+        trace_info=("s", "mu", "corner", "lap"),
     )
 )

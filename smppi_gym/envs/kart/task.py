@@ -376,6 +376,12 @@ class KartEstimatedFrictionTask:
         ahead = self.estimator.ahead(self._s, LOOKAHEAD)
         return self.inner.state_from(np.concatenate([paper, ahead]), info)
 
+    def trace(self) -> dict[str, float]:
+        """The friction the estimator's map holds under the car at the last observation (what
+        the plan read at 0 m ahead), for the episode record; NaN before the first one."""
+        s = self._s
+        return {"friction_estimate": math.nan if s is None else self.estimator.value_at(s)}
+
     def record(self, action: np.ndarray) -> None:
         """Append the applied action to the history; the estimator sees it with the next
         observation."""
