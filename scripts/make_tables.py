@@ -247,6 +247,73 @@ def kart_appendix() -> str:
     return table(("settings", "method", *KART_HEAD, *KART_TAIL), body)
 
 
+# --- the kart MPC over K ---------------------------------------------------------------------
+
+SWEEP_METHODS = (("mppi", "MPPI"), ("smppi", "SMPPI"))
+
+
+def sweep_cells() -> dict[tuple[str, int, int], list[Row]]:
+    """The K sweep's episodes (docs/results/kart_k_sweep.csv) by (method, K, T), in file order."""
+    out: dict[tuple[str, int, int], list[Row]] = {}
+    for r in read_csv(RESULTS / "kart_k_sweep.csv"):
+        out.setdefault((r["method"], int(r["num_samples"]), int(r["horizon"])), []).append(r)
+    return out
+
+
+def clean(rows: Sequence[Row]) -> bool:
+    """Every seed finished its laps with no reset."""
+    return all(r["resets"] == "0" and r["laps"] == r["laps_asked"] for r in rows)
+
+
+def pooled_laps(rows: Sequence[Row]) -> list[float]:
+    """Every completed lap's time (s), all seeds pooled."""
+    return [t for r in rows for t in json.loads(r["lap_times_s"])]
+
+
+def kart_k_sweep() -> str:
+    """Per method and (K, T): laps and resets per seed, the pooled lap time, mean |delta a|,
+    act p50 (median over the seeds) and p99 (the worst seed's)."""
+    body = []
+    for (method, k, horizon), rs in sweep_cells().items():
+        laps = pooled_laps(rs)
+        body.append(
+            [
+                dict(SWEEP_METHODS)[method],
+                str(k),
+                str(horizon),
+                per_seed(rs, "laps"),
+                per_seed(rs, "resets"),
+                f"{statistics.fmean(laps):.1f}" if laps else "N/A",
+                f"{mean(rs, 'da_steer_rad', 3)} / {mean(rs, 'da_speed_mps', 3)}",
+                f"{statistics.median(floats(rs, 'act_p50_ms')):.1f}",
+                f"{max(floats(rs, 'act_p99_ms')):.1f}",
+            ]
+        )
+    head = ("method", "K", "T", *KART_HEAD[:2], "lap time s (all laps)")
+    return table((*head, KART_TAIL[1], "act p50 ms", "act p99 ms (worst seed)"), body)
+
+
+def kart_k_sweep_sentence() -> str:
+    """The README's sentence: the smallest K (T = 40) at which each method laps cleanly on
+    every seed, and its act time."""
+    cells = sweep_cells()
+    parts = []
+    for method, name in SWEEP_METHODS:
+        ks = sorted(k for (m, k, t), rs in cells.items() if m == method and t == 40 and clean(rs))
+        if not ks:
+            parts.append(f"{name} at no K tried")
+            continue
+        rs = cells[(method, ks[0], 40)]
+        act = statistics.median(floats(rs, "act_p50_ms"))
+        parts.append(f"{name} from K = {ks[0]} ({act:.1f} ms per act, p50)")
+    seeds = len({r["seed"] for rs in cells.values() for r in rs})
+    return (
+        f"Over K, on the validation friction (friction-aware model, 1 m margin, 2 laps, "
+        f"{seeds} seeds, T = 40), every seed laps with no reset for {' and '.join(parts)}; "
+        "[docs/results/kart_k_sweep.md](docs/results/kart_k_sweep.md) has the curve.\n"
+    )
+
+
 # --- the comparison runner ------------------------------------------------------------------
 
 
@@ -297,6 +364,80 @@ def bench_kart_mpc() -> str:
     return table((*head, "MPPI / floor", "SMPPI / floor"), body)
 
 
+def _spread(values: Sequence[float], digits: int) -> str:
+    """``min / median / max``."""
+    low, mid, high = min(values), statistics.median(values), max(values)
+    return f"{low:.{digits}f} / {mid:.{digits}f} / {high:.{digits}f}"
+
+
+BENCH_RUNS = RESULTS / "bench_kart_mpc_runs"
+
+
+def bench_kart_mpc_runs() -> str:
+    """The friction-aware model's act at K = 10000 against its floor over repeated runs
+    (results/bench_kart_mpc_runs/{2threads,1thread}_run*.json): min / median / max."""
+    body = []
+    for threads, pattern in ((2, "2threads_run*.json"), (1, "1thread_run*.json")):
+        docs = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob(pattern))]
+        rates = [d["meta"]["sgemm_gflops"] for d in docs]
+        for method in ("mppi", "smppi"):
+            rows = [r for d in docs for r in d["rows"] if r["method"] == method]
+            body.append(
+                [
+                    method.upper(),
+                    str(threads),
+                    str(len(docs)),
+                    ", ".join(f"{r:.0f}" for r in rates),
+                    _spread([r["act_ms"] for r in rows], 1),
+                    _spread([r["ratio_paper_net"] for r in rows], 2),
+                    _spread([r["ratio"] for r in rows], 2),
+                ]
+            )
+    head = ("method", "threads", "runs", "sgemm GFLOP/s per run", "act ms")
+    head = (*head, "act / floor (paper net)")
+    return table((*head, "act / floor (folded net)"), body)
+
+
+def bench_kart_mpc_tail() -> str:
+    """Closed-loop act times along the validation lap over repeated runs
+    (results/bench_kart_mpc_runs/tail_run*.json): min / median / max over the runs."""
+    docs = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob("tail_run*.json"))]
+    body = []
+    for method in ("mppi", "smppi"):
+        rows = [r for d in docs for r in d["rows"] if r["method"] == method]
+        cells = [_spread([r[f"{q}_ms"] for r in rows], 1) for q in ("p50", "p95", "p99", "max")]
+        over = max(r["over_period"] for r in rows)
+        body.append(
+            [method.upper(), str(len(rows)), str(rows[0]["acts"]), *cells, f"{100 * over:.1f} %"]
+        )
+    head = ("method", "runs", "acts per run", "p50 ms", "p95 ms", "p99 ms", "max ms")
+    return table((*head, "over 100 ms (worst run)"), body)
+
+
+def bench_kart_mpc_sentence() -> str:
+    """The README's sentence on the kart act against its floor and its tail (the 2-thread and
+    the tail runs of results/bench_kart_mpc_runs/)."""
+    runs = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob("2threads_run*.json"))]
+    tails = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob("tail_run*.json"))]
+
+    def rows(docs: list[dict], method: str) -> list[dict]:
+        return [r for d in docs for r in d["rows"] if r["method"] == method]
+
+    acts = {m: statistics.median(r["act_ms"] for r in rows(runs, m)) for m in ("mppi", "smppi")}
+    ratios = [r["ratio_paper_net"] for m in ("mppi", "smppi") for r in rows(runs, m)]
+    p99 = {m: max(r["p99_ms"] for r in rows(tails, m)) for m in ("mppi", "smppi")}
+    floor_met = "met" if max(ratios) <= 1.5 else "missed"
+    tail_met = "met" if max(p99.values()) < 100 else "missed"
+    return (
+        f"At the paper's size (K = 10000, T = 40, the friction-aware model, 2 cores) a kart act "
+        f"takes {acts['mppi']:.0f} ms (MPPI) and {acts['smppi']:.0f} ms (SMPPI), "
+        f"{min(ratios):.2f}–{max(ratios):.2f}× the floor of its network's arithmetic over "
+        f"{len(runs)} runs (target 1.5×: {floor_met}); the worst p99 of {len(tails)} runs of "
+        f"200 closed-loop acts is {p99['mppi']:.0f} / {p99['smppi']:.0f} ms (target under the "
+        f"100 ms period: {tail_met}).\n"
+    )
+
+
 def bench_kart_oracle() -> str:
     """The oracle's act, eager / compiled (bench_kart_oracle_*.json), median ms."""
     body = []
@@ -322,9 +463,13 @@ TABLES: dict[str, Callable[[], str]] = {
     "kart-smooth": kart_smooth,
     "kart-oracle": kart_oracle,
     "kart-appendix": kart_appendix,
+    "kart-k-sweep": kart_k_sweep,
     "compare-pendulum": compare_pendulum,
     "bench-mppi": bench_mppi,
     "bench-kart-mpc": bench_kart_mpc,
+    "bench-kart-mpc-runs": bench_kart_mpc_runs,
+    "bench-kart-mpc-tail": bench_kart_mpc_tail,
+    "kart-performance": lambda: bench_kart_mpc_sentence() + kart_k_sweep_sentence(),
     "bench-kart-oracle": bench_kart_oracle,
 }
 
