@@ -3,7 +3,9 @@
 MPPI and SMPPI planning through the friction-aware learned model (``mppi_mu``, ``smppi_mu``:
 told the true road friction ahead) with the MPC cost's 1 m track margin drive the validation
 friction for 2 laps from a standing start, seeds 0 1 2, at K in {250, 500, 1000, 2000, 5000,
-10000} with T = 40 and at K = 10000 with T = 20; everything else is the preset's. One episode
+10000} with T = 40 and at K = 10000 with T = 20; everything else is the preset's. With
+``--friction estimated`` the same grid runs ``mppi_estimated`` and ``smppi_estimated`` (the
+friction estimated online) on the tuning friction instead (``..._estimated`` files). One episode
 runs at a time, its acts on ``--threads`` torch threads (2: the machine's cores), each act timed
 in closed loop, so the act columns are the latency a 10 Hz loop meets on this machine.
 
@@ -19,6 +21,7 @@ the 100 ms control period, the load average before and after. ``--docs`` then wr
 Usage::
 
     python benchmarks/kart_k_sweep.py --docs             # every cell (about 40 min on 2 cores)
+    python benchmarks/kart_k_sweep.py --friction estimated --docs
     python benchmarks/kart_k_sweep.py --samples 250 500 --seeds 0 --out /tmp/sweep
 """
 
@@ -45,8 +48,19 @@ from smppi_gym.runner.outputs import save_figure, write_text
 
 KART_ID = "smppi_gym/KartTrack-v0"
 ROOT = Path(__file__).resolve().parent.parent
-PRESETS = {"mppi": "mppi_mu", "smppi": "smppi_mu"}
-"""Method -> the agent preset that plans with the true friction (``vehicle_mlp_mu``)."""
+FRICTION = {
+    "true": ({"mppi": "mppi_mu", "smppi": "smppi_mu"}, "validation"),
+    "estimated": ({"mppi": "mppi_estimated", "smppi": "smppi_estimated"}, "tuning"),
+}
+"""``--friction``: the presets per method and the road. ``true``: told the true friction ahead
+(``paper_mu``), on the validation friction; ``estimated``: the friction estimated online from
+the car's motion, on the tuning friction only (envs/kart_tuning.toml's corners), so that the
+validation friction stays unseen by them until the unknown-friction study's final runs."""
+ROADS = {
+    "validation": {"scenario": "validation"},
+    "tuning": {"scenario": "custom", "corner_mu": [0.7, 0.9, 0.6, 1.0, 0.8, 0.5], "base_mu": 0.85},
+}
+"""The env kwargs of each road (``tuning``: envs/kart_tuning.toml's friction)."""
 CONFIGS = ((250, 40), (500, 40), (1000, 40), (2000, 40), (5000, 40), (10000, 40), (10000, 20))
 """(K, T) cells: the K grid at the paper's T = 40, and the paper's K at half the horizon."""
 PERIOD_MS = 100.0
@@ -84,13 +98,22 @@ def episode_name(method: str, k: int, horizon: int, seed: int) -> str:
 
 
 def run_episode(
-    method: str, k: int, horizon: int, seed: int, *, laps: int, steps: int, margin: float
+    method: str,
+    k: int,
+    horizon: int,
+    seed: int,
+    *,
+    laps: int,
+    steps: int,
+    margin: float,
+    friction: str = "true",
 ) -> dict[str, Any]:
     """One closed-loop episode; the row of :data:`COLUMNS`."""
-    preset = PRESETS[method]
+    presets, road = FRICTION[friction]
+    preset = presets[method]
     _, table = load_agent_preset(preset, KART_ID)
     table = {**table, "cost": {**table.get("cost", {}), "track_margin": margin}}
-    kwargs = agent_env_kwargs(KART_ID, preset, {"scenario": "validation", "n_laps": laps})
+    kwargs = agent_env_kwargs(KART_ID, preset, {**ROADS[road], "n_laps": laps})
     agent = make_mpc_agent(
         KART_ID,
         table,
@@ -135,7 +158,7 @@ def run_episode(
         "threads": torch.get_num_threads(),
         "load_before": load_before,
         "load_after": os.getloadavg()[0],
-        "scenario": "validation",
+        "scenario": road,
         "track_margin_m": margin,
         "laps_asked": laps,
         "version": smppi_gym.__version__,
@@ -174,7 +197,7 @@ def cells(rows: list[dict[str, Any]]) -> dict[tuple[str, int, int], list[dict[st
     return out
 
 
-def figure(rows: list[dict[str, Any]], path: Path) -> None:
+def figure(rows: list[dict[str, Any]], path: Path, friction: str = "true") -> None:
     """Resets (all seeds) and mean |delta steering| against the median act p50, per method."""
     import matplotlib
 
@@ -210,24 +233,33 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
     ax_resets.set_ylabel(f"resets, {seeds} seeds x 2 laps")
     ax_smooth.set_ylabel("mean |delta steering| (rad per step)")
     ax_resets.legend()
-    fig.suptitle("KartTrack validation friction, friction-aware model, 1 m margin (labels: K)")
+    title = {
+        "true": "KartTrack validation friction, told the true friction",
+        "estimated": "KartTrack tuning friction, friction estimated online",
+    }[friction]
+    fig.suptitle(f"{title}, friction-aware model, 1 m margin (labels: K)")
     save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", choices=sorted(PRESETS), default=sorted(PRESETS))
+    parser.add_argument("--friction", choices=sorted(FRICTION), default="true")
+    parser.add_argument(
+        "--methods", nargs="+", choices=["mppi", "smppi"], default=["mppi", "smppi"]
+    )
     parser.add_argument("--samples", type=int, nargs="+", help="only these K (default: all)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--laps", type=int, default=2)
     parser.add_argument("--steps", type=int, default=2400, help="step limit per episode")
     parser.add_argument("--track-margin", type=float, default=1.0)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "kart_k_sweep")
+    parser.add_argument("--out", type=Path, help="default: runs/kart_k_sweep[_estimated]")
     parser.add_argument("--docs", action="store_true", help="write the CSV and the figure")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    suffix = "" if args.friction == "true" else f"_{args.friction}"
+    args.out = args.out or ROOT / "runs" / f"kart_k_sweep{suffix}"
     (args.out / "episodes").mkdir(parents=True, exist_ok=True)
     for method in args.methods:
         for k, horizon in CONFIGS:
@@ -239,7 +271,7 @@ def main() -> None:
                     continue
                 row = run_episode(
                     method, k, horizon, seed, laps=args.laps, steps=args.steps,
-                    margin=args.track_margin,
+                    margin=args.track_margin, friction=args.friction,
                 )  # fmt: skip
                 write_text(path, json.dumps(row, indent=1))
                 print(
@@ -251,9 +283,10 @@ def main() -> None:
                 )
     if args.docs:
         rows = read_episodes(args.out)
-        write_csv(rows, ROOT / "docs" / "results" / "kart_k_sweep.csv")
-        figure(rows, ROOT / "docs" / "figures" / "kart_k_sweep.png")
-        print(f"wrote docs/results/kart_k_sweep.csv ({len(rows)} episodes) and the figure")
+        name = f"kart_k_sweep{suffix}"
+        write_csv(rows, ROOT / "docs" / "results" / f"{name}.csv")
+        figure(rows, ROOT / "docs" / "figures" / f"{name}.png", args.friction)
+        print(f"wrote docs/results/{name}.csv ({len(rows)} episodes) and the figure")
 
 
 if __name__ == "__main__":

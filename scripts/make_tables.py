@@ -252,10 +252,10 @@ def kart_appendix() -> str:
 SWEEP_METHODS = (("mppi", "MPPI"), ("smppi", "SMPPI"))
 
 
-def sweep_cells() -> dict[tuple[str, int, int], list[Row]]:
-    """The K sweep's episodes (docs/results/kart_k_sweep.csv) by (method, K, T), in file order."""
+def sweep_cells(name: str = "kart_k_sweep") -> dict[tuple[str, int, int], list[Row]]:
+    """A K sweep's episodes (docs/results/<name>.csv) by (method, K, T), in file order."""
     out: dict[tuple[str, int, int], list[Row]] = {}
-    for r in read_csv(RESULTS / "kart_k_sweep.csv"):
+    for r in read_csv(RESULTS / f"{name}.csv"):
         out.setdefault((r["method"], int(r["num_samples"]), int(r["horizon"])), []).append(r)
     return out
 
@@ -270,11 +270,11 @@ def pooled_laps(rows: Sequence[Row]) -> list[float]:
     return [t for r in rows for t in json.loads(r["lap_times_s"])]
 
 
-def kart_k_sweep() -> str:
+def kart_k_sweep(name: str = "kart_k_sweep") -> str:
     """Per method and (K, T): laps and resets per seed, the pooled lap time, mean |delta a|,
     act p50 (median over the seeds) and p99 (the worst seed's)."""
     body = []
-    for (method, k, horizon), rs in sweep_cells().items():
+    for (method, k, horizon), rs in sweep_cells(name).items():
         laps = pooled_laps(rs)
         body.append(
             [
@@ -464,6 +464,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "kart-oracle": kart_oracle,
     "kart-appendix": kart_appendix,
     "kart-k-sweep": kart_k_sweep,
+    "kart-k-sweep-estimated": lambda: kart_k_sweep("kart_k_sweep_estimated"),
     "compare-pendulum": compare_pendulum,
     "bench-mppi": bench_mppi,
     "bench-kart-mpc": bench_kart_mpc,

@@ -86,3 +86,10 @@ def test_the_sentence_names_the_smallest_clean_k(monkeypatch):  # type: ignore[n
     table = tables.kart_k_sweep()
     assert "| MPPI | 2000 | 40 | 2 / 2 | 0 / 0 | 94.0 |" in table
     assert not math.isnan(float(table.splitlines()[2].split("|")[6]))
+
+
+def test_the_estimated_sweep_runs_the_estimated_presets_on_the_tuning_road(sweep):  # type: ignore[no-untyped-def]
+    row = sweep.run_episode("mppi", 16, 5, 0, laps=1, steps=8, margin=1.0, friction="estimated")
+    assert (row["preset"], row["scenario"], row["steps"]) == ("mppi_estimated", "tuning", 8)
+    presets, road = sweep.FRICTION["true"]
+    assert road == "validation" and set(presets.values()) == {"mppi_mu", "smppi_mu"}
