@@ -44,6 +44,7 @@ import smppi_gym
 from smppi_gym.agents.factory import agent_env_kwargs, make_mpc_agent
 from smppi_gym.metrics import mean_abs_diff
 from smppi_gym.presets import load_agent_preset
+from smppi_gym.runner import outputs
 from smppi_gym.runner.outputs import save_figure, write_text
 
 KART_ID = "smppi_gym/KartTrack-v0"
@@ -176,16 +177,13 @@ def read_episodes(folder: Path) -> list[dict[str, Any]]:
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
-    lines = [",".join(COLUMNS)]
-    for row in rows:
-        cells = []
-        for key in COLUMNS:
-            value = row[key]
-            value = math.nan if value is None else value  # no lap completed
-            text = f"{value:.6g}" if isinstance(value, float) else str(value)
-            cells.append(f'"{text}"' if "," in text else text)
-        lines.append(",".join(cells))
-    write_text(path, "\n".join(lines) + "\n")
+    """``rows`` as CSV in :data:`COLUMNS` order, floats to 6 significant digits, no lap as NaN."""
+
+    def cell(value: Any) -> Any:
+        value = math.nan if value is None else value  # no lap completed
+        return f"{value:.6g}" if isinstance(value, float) else value
+
+    outputs.write_csv(path, [{key: cell(row[key]) for key in COLUMNS} for row in rows])
 
 
 def cells(rows: list[dict[str, Any]]) -> dict[tuple[str, int, int], list[dict[str, Any]]]:

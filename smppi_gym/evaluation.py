@@ -64,6 +64,9 @@ def run_episode(
     run until termination, truncation or ``max_steps``; ``info_keys``: the info values to trace
     (:attr:`EpisodeRecord.trace`)."""
     obs, info = env.reset(seed=seed, options=options)
+    missing = [key for key in info_keys if key not in info]
+    if missing:
+        raise ValueError(f"info_keys {missing} are not in the env's info; it has {sorted(info)}")
     agent.reset(seed if agent_seed is None else agent_seed)
     observations, actions, costs, times, states, ess, plans = [obs], [], [], [], [], [], []
     nonfinite: list[bool] = []

@@ -107,3 +107,40 @@ def test_an_estimated_episode_traces_the_estimate_beside_the_truth(tmp_path):
     ]
     header = (tmp_path / "estimate_corners.csv").read_text().splitlines()[0]
     assert header.startswith("method,label,seed,lap,corner,steps,true_mu,estimate_mean")
+
+
+class _Still:
+    """An agent that stands still and reports one value per step."""
+
+    def reset(self, seed=None):
+        self.steps = 0
+
+    def act(self, obs, info=None):
+        self.steps += 1
+        return np.zeros(2)
+
+    def trace(self):
+        return {"steps_seen": float(self.steps)}
+
+
+def test_run_episode_traces_info_and_agent_values_and_refuses_unknown_info_keys():
+    import gymnasium as gym
+
+    from smppi_gym.evaluation import run_episode
+
+    env = gym.make("smppi_gym/KartTrack-v0")
+    rec = run_episode(env, _Still(), seed=0, max_steps=5, info_keys=("s", "lap"))
+    assert set(rec.trace) == {"info:s", "info:lap", "steps_seen"}
+    np.testing.assert_array_equal(rec.trace["steps_seen"], [1, 2, 3, 4, 5])
+    assert len(rec.trace["info:s"]) == len(rec.actions) == 5
+    with pytest.raises(ValueError, match=r"info_keys \['grip'\] are not in the env's info"):
+        run_episode(env, _Still(), seed=0, max_steps=5, info_keys=("s", "grip"))
+    env.close()
+
+
+def test_a_csv_of_no_rows_is_refused_and_nothing_is_written(tmp_path):
+    from smppi_gym.runner.outputs import write_csv
+
+    with pytest.raises(ValueError, match="no rows to write"):
+        write_csv(tmp_path / "empty.csv", [])
+    assert not (tmp_path / "empty.csv").exists()

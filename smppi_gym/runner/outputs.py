@@ -188,7 +188,10 @@ def write_text(path: Path, text: str) -> Path:
 
 def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
     """``rows`` (dicts with the same keys, in the first row's order) as CSV, written through
-    :func:`write_atomic` into ``path``'s folder (made if missing)."""
+    :func:`write_atomic` into ``path``'s folder (made if missing); ``ValueError`` for no rows
+    (a CSV needs its header's names from them)."""
+    if not rows:
+        raise ValueError(f"{path}: no rows to write (a CSV's columns come from its rows)")
     make_folder(path.parent)
     text = io.StringIO(newline="")
     writer = csv.DictWriter(text, fieldnames=list(rows[0].keys()))

@@ -49,9 +49,9 @@ def measured_acceleration(states: np.ndarray, dt: float) -> np.ndarray:
     ``a_x = dv_x/dt - r v_y``, ``a_y = dv_y/dt + r v_x`` (velocities and yaw rate at the step's
     midpoint); NaN across a reset (the car moved farther than :data:`JUMP_M`)."""
     v_x, v_y, r = states[:, IVX], states[:, IVY], states[:, IR]
-    mid = lambda a: 0.5 * (a[1:] + a[:-1])  # noqa: E731
-    a_x = np.diff(v_x) / dt - mid(r) * mid(v_y)
-    a_y = np.diff(v_y) / dt + mid(r) * mid(v_x)
+    mid_v_x, mid_v_y, mid_r = (0.5 * (a[1:] + a[:-1]) for a in (v_x, v_y, r))
+    a_x = np.diff(v_x) / dt - mid_r * mid_v_y
+    a_y = np.diff(v_y) / dt + mid_r * mid_v_x
     jump = np.hypot(np.diff(states[:, IX]), np.diff(states[:, IY])) > JUMP_M
     return np.where(jump, np.nan, np.hypot(a_x, a_y))
 
