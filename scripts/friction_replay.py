@@ -39,7 +39,7 @@ def main() -> None:
     parser.add_argument("--random", type=int, default=None, help="seed of a random friction")
     parser.add_argument("--laps", type=int, default=1)
     parser.add_argument("--grip-margin", type=float, default=1.05, help="the driver's")
-    parser.add_argument("--weights", default="vehicle_mlp_mu")
+    parser.add_argument("--weights", default="vehicle_mlp_mu_low")
     parser.add_argument("--config", default="{}", help="FrictionEstimatorConfig fields, JSON")
     parser.add_argument("--wet-from-lap", type=int, default=None)
     parser.add_argument("--wet-scale", type=float, default=0.75)

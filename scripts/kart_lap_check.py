@@ -63,6 +63,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=None, help="K (default: the preset's)")
     parser.add_argument("--told", type=float, default=None, help="paper_mu's friction := MU")
     parser.add_argument("--laps", type=int, default=1, help="n_laps (--steps: the total)")
+    parser.add_argument(
+        "--weights", default=None, help="model_options.weights (a shipped stem or a .pt path)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.integration == "unbounded":
@@ -70,6 +73,9 @@ def main() -> None:
     _, table = load_agent_preset(args.agent, KART_ID)
     if args.track_margin:
         table = {**table, "cost": {**table.get("cost", {}), "track_margin": args.track_margin}}
+    if args.weights is not None:
+        options = {**table.get("model_options", {}), "weights": args.weights}
+        table = {**table, "model_options": options}
     overrides = {} if args.samples is None else {"num_samples": args.samples}
     kwargs = agent_env_kwargs(
         KART_ID, args.agent, {**SCENARIOS[args.scenario], "n_laps": args.laps}

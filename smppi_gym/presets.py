@@ -59,6 +59,7 @@ AGENT_KINDS: dict[str, AgentKind] = {
             "cost",
             "env_kwargs",
             "friction_estimator",
+            "assumed_friction",
         ),
         (("controller", "one of ['mppi', 'smppi']"),),
         "smppi_gym.agents.factory:build_mpc_agent",

@@ -1,6 +1,7 @@
 """The estimate-against-truth report of the kart study (per corner pass and lap) and the
 per-step trace it is made from."""
 
+import json
 from types import SimpleNamespace
 
 import numpy as np
@@ -144,3 +145,40 @@ def test_a_csv_of_no_rows_is_refused_and_nothing_is_written(tmp_path):
     with pytest.raises(ValueError, match="no rows to write"):
         write_csv(tmp_path / "empty.csv", [])
     assert not (tmp_path / "empty.csv").exists()
+
+
+def test_the_estimation_summary_pools_laps_and_scores_only_excited_passes_from_its_lap():
+    from smppi_gym.studies.kart_estimation import estimation_summary, pooled_lap_time
+
+    def row(method, laps, resets=(), seed=0):
+        return {
+            "method": method,
+            "label": method.upper(),
+            "seed": seed,
+            "laps": len(laps),
+            "resets": len(resets),
+            "lap_times_s": json.dumps(laps),
+            "reset_corners": json.dumps(list(resets)),
+        }
+
+    rows = [
+        row("smppi_estimated", [100.0, 96.0]),
+        row("smppi_estimated", [98.0], resets=[6, 0], seed=1),
+        row("smppi_mu_low", [95.0, 95.0, 98.0]),
+        row("reference_driver", []),
+    ]
+    assert pooled_lap_time(rows[:2]) == pytest.approx(98.0)
+    assert np.isnan(pooled_lap_time(rows[3:]))
+
+    def p(lap, error, excited=True):
+        return {"method": "smppi_estimated", "lap": lap, "error_mean": error, "excited": excited}
+
+    passes = [p(1, 0.3), p(2, -0.02), p(2, 0.2, excited=False), p(3, -0.07), p(3, 0.01)]
+    lines = estimation_summary(rows, passes, from_lap=2).splitlines()
+    assert "excited corner-laps from lap 2" in lines[0]
+    # 98 s pooled against 96 s: +2.1 %; three excited passes from lap 2, one above 0.05
+    assert lines[2] == "| SMPPI_ESTIMATED | 2 | 3 | 2 (C6, 0) | 98.00 | +2.1% | 3 | 1 | 0.070 |"
+    assert lines[3] == "| SMPPI_MU_LOW | 1 | 3 | 0 | 96.00 | - | - | - | - |"
+    assert lines[4] == "| REFERENCE_DRIVER | 1 | 0 | 0 | N/A | - | - | - | - |"
+    later = estimation_summary(rows, passes, from_lap=3).splitlines()[2]
+    assert later.endswith("| 2 | 1 | 0.070 |")

@@ -89,7 +89,7 @@ def test_a_planner_reading_the_true_map_diverges_before_the_car_gets_there():
 def test_estimated_presets_get_the_paper_observation_and_plan_with_estimated_friction(name):
     assert agent_env_kwargs(KART_ID, name) == {"observation": "paper"}
     _, table = load_agent_preset(name, KART_ID)
-    assert table["model_options"]["weights"] == "vehicle_mlp_mu"
+    assert table["model_options"]["weights"] == "vehicle_mlp_mu_low"
     agent, kwargs = estimated_agent(name)
     assert isinstance(agent.task, KartEstimatedFrictionTask)
     assert agent.task.observation_shape == (6,)
@@ -119,7 +119,9 @@ def test_estimated_agents_refuse_an_observation_that_carries_the_friction(name, 
 def test_estimation_needs_a_friction_aware_model():
     _, table = load_agent_preset("smppi_estimated", KART_ID)
     blind = dict(table, model_options={"weights": "vehicle_mlp"})
-    with pytest.raises(ValueError, match=r"friction_estimator needs .* friction-aware"):
+    with pytest.raises(
+        ValueError, match=r"friction_estimator and assumed_friction need .* friction-aware"
+    ):
         make_mpc_agent(KART_ID, blind, name="x", overrides=SMALL, env_kwargs={})
     bad = dict(table, friction_estimator={"prior": 2.0})
     with pytest.raises(ValueError, match=r"x\.friction_estimator.*prior must lie within"):
@@ -139,3 +141,42 @@ def test_the_map_survives_an_off_track_reset_and_not_a_new_episode():
     task.reset()  # a new episode
     state = task.state_from(obs, {})
     np.testing.assert_array_equal(state[-5:-1], [task.estimator.config.prior] * 4)
+
+
+@pytest.mark.parametrize("name", ["smppi_assumed", "mppi_assumed"])
+def test_assumed_agents_plan_with_their_constant_on_any_road(name):
+    """The told-a-constant baseline: the paper observation, the preset's friction at every
+    look-ahead point whatever the road, and the same actions on two roads until they part."""
+    _, table = load_agent_preset(name, KART_ID)
+    states = []
+    for world in (TUNING, C1_WET, {"scenario": "uniform", "mu": 0.3}):
+        agent, kwargs = estimated_agent(name, dict(world))
+        assert kwargs["observation"] == "paper"
+        env = gym.make(KART_ID, **kwargs)
+        obs, info = env.reset(seed=0)
+        assert obs.shape == (6,)
+        states.append(agent.task.state_from(obs, info))
+        assert agent.task.trace() == {"friction_estimate": table["assumed_friction"]}
+        env.close()
+    for state in states:
+        np.testing.assert_array_equal(state[-5:-1], [table["assumed_friction"]] * 4)
+    np.testing.assert_array_equal(states[0], states[2])  # the road's friction never enters
+
+
+@pytest.mark.parametrize(
+    ("update", "match"),
+    [
+        ({"assumed_friction": 0.0}, r"assumed_friction must be a finite number > 0, got 0.0"),
+        ({"assumed_friction": True}, r"x\.assumed_friction must be a number > 0, got True"),
+        ({"assumed_friction": "wet"}, r"x\.assumed_friction must be a number > 0, got 'wet'"),
+        ({"friction_estimator": {}}, r"friction_estimator .* and assumed_friction .* exclude"),
+    ],
+)
+def test_assumed_friction_refuses_bad_values(update, match):
+    _, table = load_agent_preset("smppi_assumed", KART_ID)
+    with pytest.raises(ValueError, match=match):
+        make_mpc_agent(KART_ID, dict(table, **update), name="x", overrides=SMALL, env_kwargs={})
+    with pytest.raises(ValueError, match="must not be handed it"):
+        make_mpc_agent(
+            KART_ID, table, name="x", overrides=SMALL, env_kwargs={"observation": "paper_mu"}
+        )

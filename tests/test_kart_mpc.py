@@ -33,6 +33,7 @@ def kart_agent(name, model="learned", cost=None, env_kwargs=None):
         table.pop("model_options", None)
         table.pop("env_kwargs", None)
         table.pop("friction_estimator", None)
+        table.pop("assumed_friction", None)
     if cost is not None:
         table["cost"] = cost
     if env_kwargs is None:
@@ -47,7 +48,7 @@ def test_every_mpc_preset_drives_the_kart(name, model):
     agent, kwargs = kart_agent(name, model)
     assert isinstance(agent, MPCAgent)
     task_type = KartHistoryTask if model == "learned" else KartFullStateTask
-    if model == "learned" and name.endswith("_estimated"):
+    if model == "learned" and name.endswith(("_estimated", "_assumed")):
         task_type = KartEstimatedFrictionTask
     assert isinstance(agent.task, task_type)
     env = gym.make(KART_ID, **kwargs)

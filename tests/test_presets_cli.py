@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 AGENT_PRESETS = [
     *("mppi", "mppi_action_cost", "mppi_sgf_control", "mppi_sgf_noise", "mppi_mu"),
     *("smppi", "smppi_explore", "smppi_last_action", "smppi_no_omega", "smppi_offset"),
-    *("smppi_mu", "smppi_mu_low", "mppi_mu_low"),
+    *("smppi_mu", "smppi_mu_low", "mppi_mu_low", "smppi_assumed", "mppi_assumed"),
     *("smppi_estimated", "mppi_estimated", "smppi_no_omega_estimated"),
     *("mppi_action_cost_estimated", "mppi_sgf_noise_estimated", "mppi_sgf_control_estimated"),
     *("sac", "sac_heldout", "td3", "ppo", "reference_driver", "reference_driver_blind"),

@@ -167,7 +167,7 @@ def test_model_errors_sets_the_low_grip_model_beside_the_old_one_near_the_limit(
         data,
         tmp_path / "out",
         agents=["smppi"],
-        steps=20,  # the 10-step windows of an h = 4 model need 13 steps
+        steps=20,  # 10-step windows need 10 + h - 1 steps
         num_samples=8,
         min_grip=0.5,
     )
@@ -177,7 +177,7 @@ def test_model_errors_sets_the_low_grip_model_beside_the_old_one_near_the_limit(
         assert len(rows) == 1, label
         assert lines[rows[0] + 1].startswith(f"| mu_low | {label} |")  # side by side
     net, meta = load_vehicle_variant("friction_low")  # the shipped file, by name
-    assert net.friction and meta.history == 4
+    assert net.friction and meta.history == 2
     low = [s for s in held_out_segments(train) if s.meta["mu"] == 0.3]
     one = trajectory_errors(net, low)["one_step"]
     cells = " / ".join(f"{one[n]['rms']:.4f}" for n in ("v_x", "v_y", "r"))

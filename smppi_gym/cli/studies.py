@@ -90,7 +90,10 @@ def _pendulum_study(args: argparse.Namespace) -> int:
 def _kart_study(args: argparse.Namespace) -> int:
     from smppi_gym.runner.provenance import load_tuned
     from smppi_gym.studies import kart as study
+    from smppi_gym.studies.kart_estimation import estimation_methods
 
+    if args.estimation and args.tune:
+        raise ValueError("--estimation runs the study's rows at the presets' settings; no --tune")
     if args.tuning_rule is not None and not args.tune:
         raise ValueError(f"--tuning-rule {args.tuning_rule} needs --tune (it picks the grid point)")
     rule = args.tuning_rule or "lap-time"
@@ -127,10 +130,19 @@ def _kart_study(args: argparse.Namespace) -> int:
             f"{time.perf_counter() - start:.0f} s"
         )
         return 0
+    methods = list(args.methods or study.METHODS)
+    if args.estimation:
+        if args.methods or args.weights or args.models or args.tuned:
+            raise ValueError(
+                "--estimation runs the unknown-friction study's own rows (each preset names its "
+                "model); leave out --methods, --weights, --models and --tuned"
+            )
+        methods = list(estimation_methods(args.scenario))
+        common["models"] = ["learned"]
     overrides = load_tuned(args.tuned, "kart-study") if args.tuned else None
     result = study.run_study(
         out,
-        methods=args.methods or study.METHODS,
+        methods=methods,
         seeds=seeds,
         overrides=overrides,
         tuned=args.tuned,
@@ -272,6 +284,13 @@ def add_kart_study(sub: Any) -> None:
         "--quick",
         action="store_true",
         help="smoke run: 1 seed, 150 steps (15 s: too short for a lap), K = 64, T = 10",
+    )
+    k.add_argument(
+        "--estimation",
+        action="store_true",
+        help="the unknown-friction study's rows (validation, rain or low): SMPPI and MPPI with "
+        "the friction estimated, told the truth and assuming 0.8 (on validation also the other "
+        "four methods estimated), sac_heldout and the reference driver; learned model only",
     )
     k.add_argument("--tune", action="store_true", help="run the tuning grid instead")
     k.add_argument("--tuning-seeds", nargs="+", type=nonneg_int, help="override the tuning seeds")

@@ -84,6 +84,17 @@ class FrictionEstimatorConfig:
         pass_gap: steps after which a bin's value counts as an earlier pass's.
         accel_margin: subtracted from the acceleration bound (g units): drag and rolling
             resistance decelerate the car beyond its tyres.
+        min_speed: m/s; a transition that starts or ends slower neither scores the hypotheses
+            nor bounds the friction: at walking pace a car rolls without tyre slip (the kart's
+            model turns kinematic below 3 m/s, where v_y and r relax to their no-slip values
+            faster than any tyre force could move them: differenced velocities there have shown
+            1 g on a road of 0.4), and the learned model's one-step errors are largest.
+        limit_share: the model's verdict is trusted only near the grip the car measurably
+            used, ``g`` (the window's largest): the window counts as at the limit (its best
+            hypothesis an estimate, not a bound) only when ``best <= g / limit_share`` (a car
+            that used 0.3 g cannot have refuted mu = 0.5 from above), and a lower end raises
+            the map no further than ``g / limit_share`` (a car that used 0.3 g cannot have
+            proved mu >= 0.9 either). 0: the model's interval as it is.
         gravity: m/s^2.
         dt: s, the control step.
     """
@@ -99,6 +110,8 @@ class FrictionEstimatorConfig:
     drop_votes: int = 10
     pass_gap: int = 300
     accel_margin: float = 0.06
+    min_speed: float = 4.0
+    limit_share: float = 0.8
     gravity: float = 9.81
     dt: float = 0.1
 
@@ -117,7 +130,7 @@ class FrictionEstimatorConfig:
                 f"window must be >= 1 and min_informative in 1..window, got window="
                 f"{self.window}, min_informative={self.min_informative}"
             )
-        for name in ("disagreement", "tolerance", "accel_margin"):
+        for name in ("disagreement", "tolerance", "accel_margin", "min_speed"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value}")
@@ -125,6 +138,8 @@ class FrictionEstimatorConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        if not 0.0 <= self.limit_share <= 1.0:
+            raise ValueError(f"limit_share must lie in [0, 1], got {self.limit_share}")
         if not 0.0 < self.drop_ratio <= 1.0:
             raise ValueError(f"drop_ratio must lie in (0, 1], got {self.drop_ratio}")
         if self.drop_votes < 1:
@@ -135,12 +150,13 @@ class FrictionEstimatorConfig:
 
 @dataclass
 class _Transition:
-    """One scored transition: its map bin, its error per hypothesis ``(H,)`` and whether the
-    hypotheses disagreed about it."""
+    """One scored transition: its map bin, its error per hypothesis ``(H,)``, whether the
+    hypotheses disagreed about it and the grip it measurably used (g units)."""
 
     bin: int
     errors: FloatArray
     informative: bool
+    grip: float
 
 
 @dataclass
@@ -157,6 +173,55 @@ class WindowVerdict:
         """Whether the data refute hypotheses at both ends of the bank (the car is at the
         limit): then ``best`` is the estimate, otherwise only a bound."""
         return bool(self.lo > hypotheses[0] and self.hi < hypotheses[-1])
+
+
+class FrictionSource(Protocol):
+    """What a planning task reads the friction ahead from: fed each control step with
+    :meth:`observe`, read with :meth:`ahead` and :meth:`value_at`; :meth:`restart` after the car
+    was moved, :meth:`reset` for a new episode. :class:`FrictionEstimator` and
+    :class:`AssumedFriction` are the two."""
+
+    track_length: float
+
+    def reset(self) -> None: ...
+
+    def restart(self) -> None: ...
+
+    def observe(self, s: float, velocity: FloatArray, action: FloatArray | None) -> None: ...
+
+    def value_at(self, s: float) -> float: ...
+
+    def ahead(self, s: float, offsets: tuple[float, ...] | FloatArray) -> FloatArray: ...
+
+
+class AssumedFriction:
+    """One friction assumed everywhere and never revised: the naive use of a friction-aware
+    model on a road whose friction nobody measured (the baseline the estimator must beat).
+    Reads nothing; what it is fed is ignored."""
+
+    def __init__(self, mu: float, track_length: float) -> None:
+        if not (math.isfinite(mu) and mu > 0.0):
+            raise ValueError(f"assumed_friction must be a finite number > 0, got {mu}")
+        if not (math.isfinite(track_length) and track_length > 0.0):
+            raise ValueError(f"track_length must be a finite number > 0 m, got {track_length}")
+        self.mu = float(mu)
+        self.track_length = float(track_length)
+
+    def reset(self) -> None:
+        pass
+
+    def restart(self) -> None:
+        pass
+
+    def observe(self, s: float, velocity: FloatArray, action: FloatArray | None) -> None:
+        pass
+
+    def value_at(self, s: float) -> float:
+        return self.mu
+
+    def ahead(self, s: float, offsets: tuple[float, ...] | FloatArray) -> FloatArray:
+        """``(len(offsets),)`` the assumed friction."""
+        return np.full(len(offsets), self.mu)
 
 
 class FrictionEstimator:
@@ -202,6 +267,7 @@ class FrictionEstimator:
         self.step = 0
         self.last_verdict: WindowVerdict | None = None
         self._votes: list[float] = []  # the ratios of the current run of drop votes
+        self._vote_start = 0  # the step of its first vote
         self.restart()
 
     def restart(self) -> None:
@@ -240,10 +306,14 @@ class FrictionEstimator:
             return
         s_prev, v_prev = last
         self._pairs.append(np.concatenate([v_prev, np.asarray(action, np.float64).reshape(2)]))
-        self._raise_to(self.bin_of(s_prev), self._accel_bound(v_prev, velocity))
+        if min(v_prev[0], velocity[0]) < self.config.min_speed:
+            return  # neither a bound nor a score (see min_speed)
+        grip = self._grip(v_prev, velocity)
+        self._raise_to(self.bin_of(s_prev), grip - self.config.accel_margin)
         if len(self._pairs) < self.model.history:
             return
-        self._window.append(self._score(np.concatenate(self._pairs), velocity - v_prev, s_prev))
+        scored = self._score(np.concatenate(self._pairs), velocity - v_prev, s_prev, grip)
+        self._window.append(scored)
         self._update_map()
 
     def _raise_to(self, b: int, bound: float) -> None:
@@ -258,17 +328,17 @@ class FrictionEstimator:
             self.values[b] = min(bound, float(self._hyp[-1]))
             self.written[b] = self.step
 
-    def _accel_bound(self, v_prev: FloatArray, v_next: FloatArray) -> float:
-        """The friction the step's measured acceleration needs (g units, less the margin)."""
+    def _grip(self, v_prev: FloatArray, v_next: FloatArray) -> float:
+        """The step's measured acceleration (g units): the friction it needs, drag aside."""
         c = self.config
         mid = 0.5 * (v_prev + v_next)
         dv = (v_next - v_prev) / c.dt
         a_x = dv[0] - mid[2] * mid[1]
         a_y = dv[1] + mid[2] * mid[0]
-        return math.hypot(a_x, a_y) / c.gravity - c.accel_margin
+        return math.hypot(a_x, a_y) / c.gravity
 
     @torch.no_grad()
-    def _score(self, pairs: FloatArray, change: FloatArray, s: float) -> _Transition:
+    def _score(self, pairs: FloatArray, change: FloatArray, s: float, grip: float) -> _Transition:
         """Predict the transition once per hypothesis, one batch ``(H, 5 h + 1)``."""
         features = np.empty((self._hyp.size, pairs.size + 1))
         features[:, :-1] = pairs
@@ -277,7 +347,7 @@ class FrictionEstimator:
         scaled = pred / self._scale
         errors = np.sum((scaled - change / self._scale) ** 2, axis=1)
         spread = float(np.max(scaled.max(axis=0) - scaled.min(axis=0)))
-        return _Transition(self.bin_of(s), errors, spread > self.config.disagreement)
+        return _Transition(self.bin_of(s), errors, spread > self.config.disagreement, grip)
 
     def _verdict(self) -> WindowVerdict | None:
         """The consistent interval of the window's informative transitions, or ``None`` when
@@ -290,6 +360,12 @@ class FrictionEstimator:
         consistent = np.flatnonzero(mean <= mean.min() + c.tolerance)
         lo, hi = float(self._hyp[consistent[0]]), float(self._hyp[consistent[-1]])
         best = float(np.clip(_vertex(self._hyp, mean), lo, hi))
+        if c.limit_share > 0.0:
+            cap = max(t.grip for t in scored) / c.limit_share
+            if best > cap:  # not at the limit of best: its upper end is not refuted
+                hi = float(self._hyp[-1])
+            if lo > self._hyp[0]:  # raise no further than the used grip vouches for
+                lo = min(lo, cap)
         return WindowVerdict(lo, hi, best, sorted({t.bin for t in scored}))
 
     def _vote_for_a_drop(self, verdict: WindowVerdict, bins: NDArray[np.int64]) -> None:
@@ -298,9 +374,11 @@ class FrictionEstimator:
         too little: a window across a change of friction can refute every hypothesis but the
         top one); ``drop_votes`` votes in a row make one: every
         bin an earlier pass wrote is scaled by their median ratio (whatever those passes
-        measured overstates the road now). One window's estimate alone is too noisy for that."""
+        measured overstates the road now). One window's estimate alone is too noisy for that.
+        "Earlier" for the scaling means written before the run of votes began, less a window:
+        the corner before the start line was written moments before the first wet corner of
+        the next lap, and it is as stale as the rest."""
         c = self.config
-        old = (self.written >= 0) & (self.written < self.step - c.pass_gap)
         estimated = (self.estimated >= 0) & (self.estimated < self.step - c.pass_gap)
         earlier = bins[estimated[bins]]
         if not (earlier.size and verdict.bounded(self._hyp)):
@@ -309,9 +387,12 @@ class FrictionEstimator:
         if ratio >= c.drop_ratio:
             self._votes.clear()
             return
+        if not self._votes:
+            self._vote_start = self.step
         self._votes.append(ratio)
         if len(self._votes) >= c.drop_votes:
             scale = float(np.median(self._votes))
+            old = (self.written >= 0) & (self.written < self._vote_start - c.window)
             self.values[old] = np.maximum(self.values[old] * scale, self._hyp[0])
             self._votes.clear()
 

@@ -294,6 +294,9 @@ def episode_row(
         "steps": len(episode.actions),
         **{k: scores[k] for k in ("laps", "resets", "lap_time_mean_s")},
         "lap_times_s": json.dumps([round(t, 3) for t in summary.get("lap_times", [])]),
+        "reset_corners": json.dumps(
+            [int(e["corner"]) for e in summary.get("off_track_events", [])]
+        ),
         **{f"C{c}_s": scores[f"C{c}_s"] for c in CORNERS},
     }
     for key, value in corner_extremes(summary).items():
@@ -515,7 +518,12 @@ def run_study(
     and, with ``gif``, ``kart_mppi_smppi.gif`` (MPPI and SMPPI through C1-C2, learned model).
     ``tuned`` names the tuning file ``overrides`` came from (the rows' ``tuning`` column;
     ``None`` with overrides: ``overrides``)."""
-    from smppi_gym.studies.kart_estimation import write_estimates
+    from smppi_gym.studies.kart_estimation import (
+        EXCITED,
+        corner_passes,
+        estimation_summary,
+        write_estimates,
+    )
     from smppi_gym.suites.kart_study_figures import write_side_by_side_gif
 
     preset = study_preset(scenario, size, seeds)
@@ -540,6 +548,17 @@ def run_study(
             "\nFailed episodes (left out): "
             + "; ".join(f"{f['episode_id']}: {f['error']}" for f in failures)
             + "\n"
+        )
+    passes = [p for episode in episodes for p in corner_passes(episode)]
+    if passes:
+        change = preset.kwargs.get("friction_change")
+        from_lap = int(change["lap"]) + 1 if change else 2  # the lap after the change
+        table += (
+            "\nUnknown friction: each row's laps, resets and pooled lap time beside the "
+            "true-friction row of its controller, and the estimate's error against the true mu "
+            f"in every excited corner-lap (peak measured acceleration >= {EXCITED:g} mu g) from "
+            f"lap {from_lap} on (estimate_corners.csv).\n\n"
+            + estimation_summary(rows, passes, from_lap)
         )
     write_text(folder / "table.md", table)
     figures = write_figures(episodes, folder, scenario)

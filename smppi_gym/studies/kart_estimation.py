@@ -12,6 +12,7 @@ friction hypothesis predicts the same motion, and no estimator can tell them apa
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +43,38 @@ CORNER_COLUMNS = (
     "peak_accel_share",
     "excited",
 )
+
+
+ESTIMATION_METHODS = (
+    "smppi_estimated",
+    "mppi_estimated",
+    "smppi_mu_low",
+    "mppi_mu_low",
+    "smppi_assumed",
+    "mppi_assumed",
+    "sac_heldout",
+    "reference_driver",
+)
+"""The unknown-friction study's rows on every scenario (``kart-study --estimation``): SMPPI and
+MPPI with the friction estimated, told the truth (the upper bound) and assuming 0.8 everywhere,
+all through ``vehicle_mlp_mu_low``; the held-out SAC; the friction-aware reference driver."""
+ESTIMATION_VALIDATION_METHODS = (
+    "mppi_action_cost_estimated",
+    "mppi_sgf_noise_estimated",
+    "mppi_sgf_control_estimated",
+    "smppi_no_omega_estimated",
+)
+"""On the validation friction also the other four MPC methods, estimated."""
+
+
+def estimation_methods(scenario: str) -> tuple[str, ...]:
+    """The rows of the unknown-friction study on ``scenario`` (docs/kart_study.md)."""
+    if scenario not in ("validation", "rain", "low"):
+        raise ValueError(
+            f"the unknown-friction study runs on validation, rain or low, got {scenario!r}"
+        )
+    extra = ESTIMATION_VALIDATION_METHODS if scenario == "validation" else ()
+    return ESTIMATION_METHODS[:2] + extra + ESTIMATION_METHODS[2:]
 
 
 def measured_acceleration(states: np.ndarray, dt: float) -> np.ndarray:
@@ -152,3 +185,69 @@ def worst_excited_error(rows: Sequence[dict[str, Any]], from_lap: int = 2) -> fl
     there is none."""
     errors = [abs(r["error_mean"]) for r in rows if r["excited"] and r["lap"] >= from_lap]
     return max(errors) if errors else math.nan
+
+
+ESTIMATION_PAIRS = {
+    "smppi_estimated": "smppi_mu_low",
+    "mppi_estimated": "mppi_mu_low",
+    "smppi_assumed": "smppi_mu_low",
+    "mppi_assumed": "mppi_mu_low",
+}
+"""Each friction-unknown row and the true-friction row of the same controller it is held to."""
+LAP_TIME_TARGET = 0.03
+"""Estimated SMPPI's target: a pooled mean lap time within 3 % of the true-friction row's."""
+ERROR_TARGET = 0.05
+"""The target on the estimate's error in every excited corner-lap."""
+
+
+def pooled_lap_time(rows: Sequence[dict[str, Any]]) -> float:
+    """Mean over every lap of every episode (``lap_times_s``, a JSON list per row); NaN when no
+    lap was finished."""
+    times = [t for r in rows for t in json.loads(r["lap_times_s"])]
+    return float(np.mean(times)) if times else math.nan
+
+
+def estimation_summary(
+    rows: Sequence[dict[str, Any]], passes: Sequence[dict[str, Any]], from_lap: int = 2
+) -> str:
+    """Markdown: per method of the study ``rows`` (:func:`smppi_gym.studies.kart.episode_row`)
+    its episodes, laps, resets and where (``reset_corners``; 0 is a straight), the mean lap time
+    pooled over all laps and seeds, its difference from the true-friction row of the same
+    controller (:data:`ESTIMATION_PAIRS`), and, for agents that trace an estimate (``passes``,
+    :func:`corner_passes`), the excited corner-laps from lap ``from_lap`` on, how many miss
+    :data:`ERROR_TARGET` and the worst |error|."""
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    by_method = {m: [r for r in rows if r["method"] == m] for m in methods}
+    pooled = {m: pooled_lap_time(by_method[m]) for m in methods}
+    lines = [
+        f"| method | episodes | laps | resets (corner of each; 0 = straight) | mean lap s, all "
+        f"laps and seeds | vs told the truth | excited corner-laps from lap {from_lap} | "
+        f"> {ERROR_TARGET:g} | worst abs error |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for m in methods:
+        group = by_method[m]
+        where = [c for r in group for c in json.loads(r.get("reset_corners", "[]"))]
+        resets = sum(int(r["resets"]) for r in group)
+        truth = ESTIMATION_PAIRS.get(m)
+        versus = "-"
+        if truth in pooled and math.isfinite(pooled[m]) and math.isfinite(pooled[truth]):
+            versus = f"{pooled[m] / pooled[truth] - 1:+.1%}"
+        excited = [
+            abs(p["error_mean"])
+            for p in passes
+            if p["method"] == m and p["excited"] and p["lap"] >= from_lap
+        ]
+        scored = ["-", "-", "-"]
+        if excited:
+            miss = sum(e > ERROR_TARGET for e in excited)
+            scored = [str(len(excited)), str(miss), f"{max(excited):.3f}"]
+        time = f"{pooled[m]:.2f}" if math.isfinite(pooled[m]) else "N/A"
+        resets_cell = (
+            f"{resets} ({', '.join(f'C{c}' if c else '0' for c in where)})" if resets else "0"
+        )
+        lines.append(
+            f"| {group[0]['label']} | {len(group)} | {sum(int(r['laps']) for r in group)} | "
+            f"{resets_cell} | {time} | {versus} | " + " | ".join(scored) + " |"
+        )
+    return "\n".join(lines) + "\n"

@@ -117,7 +117,12 @@ def mpc_parts(request: MPCRequest) -> MPCParts:
     learned = (
         _load_learned(name, scenario.params, options.weights) if model_kind == "learned" else None
     )
-    estimated = "friction_estimator" in table
+    estimated = "friction_estimator" in table or "assumed_friction" in table
+    if "friction_estimator" in table and "assumed_friction" in table:
+        raise ValueError(
+            f"{name}: friction_estimator (estimate the friction online) and assumed_friction "
+            "(one value everywhere) exclude each other; give one"
+        )
     want = None if learned is None else ("paper_mu" if learned.friction else "paper")
     if estimated:
         want = _check_estimated(name, model_kind, learned, request.env_kwargs)
@@ -199,17 +204,17 @@ def _check_estimated(name: str, model_kind: str, learned: Any, env_kwargs: dict[
     handed the friction: its env gives the ``paper`` observation (returned as the one wanted)."""
     if learned is None or not learned.friction:
         raise ValueError(
-            f"{name}: friction_estimator needs the learned model with a friction-aware "
-            f"net (model_options.weights, e.g. 'vehicle_mlp_mu'), got model {model_kind!r}"
-            + ("" if learned is None else " with a friction-blind net")
+            f"{name}: friction_estimator and assumed_friction need the learned model with a "
+            f"friction-aware net (model_options.weights, e.g. 'vehicle_mlp_mu'), got model "
+            f"{model_kind!r}" + ("" if learned is None else " with a friction-blind net")
         )
     observation = env_kwargs.get("observation", "paper")
     if observation != "paper":
         raise ValueError(
             f"{name}: an estimated-friction agent estimates the road friction from the car's "
-            f"motion and must not be handed it: the env must give observation='paper', but its "
-            f"kwargs ask for observation={observation!r}, which carries the friction or the "
-            f"plant's full state"
+            f"motion (an assumed-friction one assumes it) and must not be handed it: the env "
+            f"must give observation='paper', but its kwargs ask for observation="
+            f"{observation!r}, which carries the friction or the plant's full state"
         )
     return "paper"
 
@@ -219,22 +224,35 @@ def _estimated_parts(
 ) -> MPCParts:
     """:func:`_learned_parts` with the friction ahead from an online
     :class:`~smppi_gym.models.friction_estimator.FrictionEstimator` (the table's
-    ``friction_estimator`` settings) instead of the observation. Only the course reaches the
-    estimator's task, never the scenario's friction."""
+    ``friction_estimator`` settings) or, with ``assumed_friction = MU``, from
+    :class:`~smppi_gym.models.friction_estimator.AssumedFriction` (MU everywhere), instead of
+    the observation. Only the course reaches the task, never the scenario's friction."""
     import copy
 
     from smppi_gym.control.config import config_from_dict
     from smppi_gym.envs.kart.task import KartEstimatedFrictionTask
-    from smppi_gym.models.friction_estimator import FrictionEstimator, FrictionEstimatorConfig
-
-    settings = dict(request.table["friction_estimator"])
-    settings.setdefault("dt", params.control_dt)
-    settings.setdefault("gravity", params.gravity)
-    config = config_from_dict(
-        FrictionEstimatorConfig, settings, source=f"{request.name}.friction_estimator"
+    from smppi_gym.models.friction_estimator import (
+        AssumedFriction,
+        FrictionEstimator,
+        FrictionEstimatorConfig,
+        FrictionSource,
     )
-    # Its own float64 copy: the planner's copy is cast to the rollout's dtype.
-    estimator = FrictionEstimator(copy.deepcopy(net).double(), course.length, config)
+
+    estimator: FrictionSource
+    if "assumed_friction" in request.table:
+        mu = request.table["assumed_friction"]
+        if isinstance(mu, bool) or not isinstance(mu, (int, float)):
+            raise ValueError(f"{request.name}.assumed_friction must be a number > 0, got {mu!r}")
+        estimator = AssumedFriction(float(mu), course.length)
+    else:
+        settings = dict(request.table["friction_estimator"])
+        settings.setdefault("dt", params.control_dt)
+        settings.setdefault("gravity", params.gravity)
+        config = config_from_dict(
+            FrictionEstimatorConfig, settings, source=f"{request.name}.friction_estimator"
+        )
+        # Its own float64 copy: the planner's copy is cast to the rollout's dtype.
+        estimator = FrictionEstimator(copy.deepcopy(net).double(), course.length, config)
     parts = _learned_parts(request, params, cost, net)
     task = KartEstimatedFrictionTask(net.history, estimator, course, dt=params.control_dt)
     return MPCParts(task, parts.dynamics, cost, rollout=parts.rollout, blocked_rollout=True)

@@ -26,7 +26,7 @@ from smppi_gym.envs.kart.cost_map import signed_distance_at
 from smppi_gym.envs.kart.skidpad import Course
 from smppi_gym.envs.kart.spaces import LOOKAHEAD
 from smppi_gym.envs.kart.track import Track
-from smppi_gym.models.friction_estimator import FrictionEstimator
+from smppi_gym.models.friction_estimator import FrictionSource
 from smppi_gym.parallel import threads_for
 
 
@@ -306,6 +306,9 @@ class KartEstimatedFrictionTask:
     estimator's map holds at ``LOOKAHEAD`` (0, 10, 20, 40 m ahead) takes the place of the
     ``paper_mu`` observation's: the planning state is :class:`KartHistoryTask`'s with
     ``friction=True``. The task holds no friction profile, so it cannot read the road's.
+    ``estimator`` is any :class:`~smppi_gym.models.friction_estimator.FrictionSource`: the
+    online :class:`~smppi_gym.models.friction_estimator.FrictionEstimator`, or
+    :class:`~smppi_gym.models.friction_estimator.AssumedFriction` (one value everywhere).
 
     :meth:`reset` followed by an observation whose info reports ``off_track`` (the env put the
     car back at the start, which :class:`~smppi_gym.agents.mpc.MPCAgent` answers with a reset)
@@ -320,7 +323,7 @@ class KartEstimatedFrictionTask:
     def __init__(
         self,
         history: int,
-        estimator: FrictionEstimator,
+        estimator: FrictionSource,
         course: Course,
         *,
         dt: float = 0.1,
