@@ -454,6 +454,26 @@ def bench_kart_oracle() -> str:
     return table(head, body)
 
 
+def kart_estimated(scenario: str) -> str:
+    """The unknown-friction summary of ``kart_study/<scenario>_estimated_episodes.csv`` and its
+    corner passes (``..._corners.csv``), as ``kart-study --estimation`` writes it."""
+    from smppi_gym.studies.kart_estimation import estimation_summary
+
+    rows = read_csv(KART / f"{scenario}_estimated_episodes.csv")
+    passes = [
+        {
+            "method": p["method"],
+            "lap": int(p["lap"]),
+            "error_mean": float(p["error_mean"]),
+            "excited": p["excited"] == "True",
+        }
+        for p in read_csv(KART / f"{scenario}_estimated_corners.csv")
+    ]
+    for row in rows:
+        row["label"] = label(row)
+    return estimation_summary(rows, passes, from_lap=4 if scenario == "rain" else 2)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "pendulum-summary": pendulum_summary,
     "pendulum-full": pendulum_full,
@@ -472,6 +492,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "bench-kart-mpc-tail": bench_kart_mpc_tail,
     "kart-performance": lambda: bench_kart_mpc_sentence() + kart_k_sweep_sentence(),
     "bench-kart-oracle": bench_kart_oracle,
+    "kart-rain-estimated": lambda: kart_estimated("rain"),
 }
 
 

@@ -228,7 +228,7 @@ def estimation_summary(
     for m in methods:
         group = by_method[m]
         where = [c for r in group for c in json.loads(r.get("reset_corners", "[]"))]
-        resets = sum(int(r["resets"]) for r in group)
+        resets = sum(int(float(r["resets"])) for r in group)
         truth = ESTIMATION_PAIRS.get(m)
         versus = "-"
         if truth in pooled and math.isfinite(pooled[m]) and math.isfinite(pooled[truth]):
@@ -247,7 +247,7 @@ def estimation_summary(
             f"{resets} ({', '.join(f'C{c}' if c else '0' for c in where)})" if resets else "0"
         )
         lines.append(
-            f"| {group[0]['label']} | {len(group)} | {sum(int(r['laps']) for r in group)} | "
+            f"| {group[0]['label']} | {len(group)} | {sum(int(float(r['laps'])) for r in group)} | "
             f"{resets_cell} | {time} | {versus} | " + " | ".join(scored) + " |"
         )
     return "\n".join(lines) + "\n"
