@@ -493,6 +493,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "kart-performance": lambda: bench_kart_mpc_sentence() + kart_k_sweep_sentence(),
     "bench-kart-oracle": bench_kart_oracle,
     "kart-rain-estimated": lambda: kart_estimated("rain"),
+    "kart-low-estimated": lambda: kart_estimated("low"),
 }
 
 

@@ -163,7 +163,7 @@ def test_the_estimation_summary_pools_laps_and_scores_only_excited_passes_from_i
 
     rows = [
         row("smppi_estimated", [100.0, 96.0]),
-        row("smppi_estimated", [98.0], resets=[6, 0], seed=1),
+        row("smppi_estimated", [98.0], resets=[6, 0, 6, 6], seed=1),
         row("smppi_mu_low", [95.0, 95.0, 98.0]),
         row("reference_driver", []),
     ]
@@ -177,7 +177,8 @@ def test_the_estimation_summary_pools_laps_and_scores_only_excited_passes_from_i
     lines = estimation_summary(rows, passes, from_lap=2).splitlines()
     assert "excited corner-laps from lap 2" in lines[0]
     # 98 s pooled against 96 s: +2.1 %; three excited passes from lap 2, one above 0.05
-    assert lines[2] == "| SMPPI_ESTIMATED | 2 | 3 | 2 (C6, 0) | 98.00 | +2.1% | 3 | 1 | 0.070 |"
+    # each place of a reset once, in first-seen order, with its count
+    assert lines[2] == "| SMPPI_ESTIMATED | 2 | 3 | 4 (C6 × 3, 0) | 98.00 | +2.1% | 3 | 1 | 0.070 |"
     assert lines[3] == "| SMPPI_MU_LOW | 1 | 3 | 0 | 96.00 | - | - | - | - |"
     assert lines[4] == "| REFERENCE_DRIVER | 1 | 0 | 0 | N/A | - | - | - | - |"
     later = estimation_summary(rows, passes, from_lap=3).splitlines()[2]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -211,7 +212,8 @@ def estimation_summary(
     rows: Sequence[dict[str, Any]], passes: Sequence[dict[str, Any]], from_lap: int = 2
 ) -> str:
     """Markdown: per method of the study ``rows`` (:func:`smppi_gym.studies.kart.episode_row`)
-    its episodes, laps, resets and where (``reset_corners``; 0 is a straight), the mean lap time
+    its episodes, laps, resets and where (``reset_corners``, each place once with its
+    count; 0 is a straight), the mean lap time
     pooled over all laps and seeds, its difference from the true-friction row of the same
     controller (:data:`ESTIMATION_PAIRS`), and, for agents that trace an estimate (``passes``,
     :func:`corner_passes`), the excited corner-laps from lap ``from_lap`` on, how many miss
@@ -220,7 +222,7 @@ def estimation_summary(
     by_method = {m: [r for r in rows if r["method"] == m] for m in methods}
     pooled = {m: pooled_lap_time(by_method[m]) for m in methods}
     lines = [
-        f"| method | episodes | laps | resets (corner of each; 0 = straight) | mean lap s, all "
+        f"| method | episodes | laps | resets (where, × how often; 0 = straight) | mean lap s, all "
         f"laps and seeds | vs told the truth | excited corner-laps from lap {from_lap} | "
         f"> {ERROR_TARGET:g} | worst abs error |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -243,8 +245,11 @@ def estimation_summary(
             miss = sum(e > ERROR_TARGET for e in excited)
             scored = [str(len(excited)), str(miss), f"{max(excited):.3f}"]
         time = f"{pooled[m]:.2f}" if math.isfinite(pooled[m]) else "N/A"
+        places = Counter(f"C{c}" if c else "0" for c in where)  # first-seen order
         resets_cell = (
-            f"{resets} ({', '.join(f'C{c}' if c else '0' for c in where)})" if resets else "0"
+            f"{resets} ({', '.join(p if n == 1 else f'{p} × {n}' for p, n in places.items())})"
+            if resets
+            else "0"
         )
         lines.append(
             f"| {group[0]['label']} | {len(group)} | {sum(int(float(r['laps'])) for r in group)} | "
