@@ -457,21 +457,14 @@ def bench_kart_oracle() -> str:
 def kart_estimated(scenario: str) -> str:
     """The unknown-friction summary of ``kart_study/<scenario>_estimated_episodes.csv`` and its
     corner passes (``..._corners.csv``), as ``kart-study --estimation`` writes it."""
-    from smppi_gym.studies.kart_estimation import estimation_summary
+    from smppi_gym.studies.kart import scored_from_lap
+    from smppi_gym.studies.kart_estimation import estimation_summary, read_passes
 
     rows = read_csv(KART / f"{scenario}_estimated_episodes.csv")
-    passes = [
-        {
-            "method": p["method"],
-            "lap": int(p["lap"]),
-            "error_mean": float(p["error_mean"]),
-            "excited": p["excited"] == "True",
-        }
-        for p in read_csv(KART / f"{scenario}_estimated_corners.csv")
-    ]
+    passes = read_passes(KART / f"{scenario}_estimated_corners.csv")
     for row in rows:
         row["label"] = label(row)
-    return estimation_summary(rows, passes, from_lap=4 if scenario == "rain" else 2)
+    return estimation_summary(rows, passes, from_lap=scored_from_lap(scenario))
 
 
 TABLES: dict[str, Callable[[], str]] = {

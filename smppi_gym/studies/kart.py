@@ -478,6 +478,13 @@ def _driving_s(steps: int) -> float:
     return round(steps * VehicleParams().control_dt, 6)
 
 
+def scored_from_lap(scenario: str) -> int:
+    """The first lap whose excited corner-laps the estimate's error target scores: the lap after
+    the scenario's friction change (``friction_change`` of its env preset), else lap 2."""
+    change = load_env_preset(STUDY_PRESETS[scenario]).kwargs.get("friction_change")
+    return int(change["lap"]) + 1 if change else 2
+
+
 def study_title(scenario: str, size: StudySize, preset: EnvPreset, *, tuned: bool) -> str:
     """The table's title: what was run (friction, laps asked for, steps and their driving
     time, K and T where ``size`` sets them, seeds, tuned or preset settings, the options beyond
@@ -519,9 +526,8 @@ def run_study(
     ``tuned`` names the tuning file ``overrides`` came from (the rows' ``tuning`` column;
     ``None`` with overrides: ``overrides``)."""
     from smppi_gym.studies.kart_estimation import (
-        EXCITED,
         corner_passes,
-        estimation_summary,
+        estimation_section,
         write_estimates,
     )
     from smppi_gym.suites.kart_study_figures import write_side_by_side_gif
@@ -551,15 +557,7 @@ def run_study(
         )
     passes = [p for episode in episodes for p in corner_passes(episode)]
     if passes:
-        change = preset.kwargs.get("friction_change")
-        from_lap = int(change["lap"]) + 1 if change else 2  # the lap after the change
-        table += (
-            "\nUnknown friction: each row's laps, resets and pooled lap time beside the "
-            "true-friction row of its controller, and the estimate's error against the true mu "
-            f"in every excited corner-lap (peak measured acceleration >= {EXCITED:g} mu g) from "
-            f"lap {from_lap} on (estimate_corners.csv).\n\n"
-            + estimation_summary(rows, passes, from_lap)
-        )
+        table += "\n" + estimation_section(rows, passes, scored_from_lap(scenario))
     write_text(folder / "table.md", table)
     figures = write_figures(episodes, folder, scenario)
     figures += write_estimates(episodes, folder)

@@ -12,6 +12,7 @@ friction hypothesis predicts the same motion, and no estimator can tell them apa
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from collections import Counter
@@ -181,6 +182,22 @@ def write_estimates(episodes: Sequence[EpisodeResult], folder: Path) -> list[Pat
     return written
 
 
+def read_passes(path: Path) -> list[dict[str, Any]]:
+    """The corner passes of an ``estimate_corners.csv`` (:func:`write_estimates`) with the
+    fields :func:`estimation_summary` reads typed: ``lap`` int, ``error_mean`` float,
+    ``excited`` bool."""
+    with path.open(newline="") as f:
+        return [
+            {
+                **p,
+                "lap": int(p["lap"]),
+                "error_mean": float(p["error_mean"]),
+                "excited": p["excited"] == "True",
+            }
+            for p in csv.DictReader(f)
+        ]
+
+
 def worst_excited_error(rows: Sequence[dict[str, Any]], from_lap: int = 2) -> float:
     """The largest |error| over the excited corner passes from lap ``from_lap`` on; NaN when
     there is none."""
@@ -206,6 +223,20 @@ def pooled_lap_time(rows: Sequence[dict[str, Any]]) -> float:
     lap was finished."""
     times = [t for r in rows for t in json.loads(r["lap_times_s"])]
     return float(np.mean(times)) if times else math.nan
+
+
+def estimation_section(
+    rows: Sequence[dict[str, Any]], passes: Sequence[dict[str, Any]], from_lap: int
+) -> str:
+    """The study table's unknown-friction section: a sentence saying what it holds, then
+    :func:`estimation_summary`."""
+    return (
+        "Unknown friction: each row's laps, resets and pooled lap time beside the "
+        "true-friction row of its controller, and the estimate's error against the true mu "
+        f"in every excited corner-lap (peak measured acceleration >= {EXCITED:g} mu g) from "
+        f"lap {from_lap} on (estimate_corners.csv).\n\n"
+        + estimation_summary(rows, passes, from_lap)
+    )
 
 
 def estimation_summary(
