@@ -487,6 +487,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "bench-kart-oracle": bench_kart_oracle,
     "kart-rain-estimated": lambda: kart_estimated("rain"),
     "kart-low-estimated": lambda: kart_estimated("low"),
+    "kart-validation-estimated": lambda: kart_estimated("validation"),
 }
 
 

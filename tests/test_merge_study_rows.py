@@ -17,7 +17,7 @@ merge = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(merge)
 
 
-@pytest.mark.parametrize("scenario", ["rain", "low"])
+@pytest.mark.parametrize("scenario", ["validation", "rain", "low"])
 def test_each_committed_table_is_the_one_its_csvs_give(scenario):
     assert merge.main([scenario, "--check"]) == 0
 
