@@ -12,7 +12,8 @@ writes it with, and copies the run's ``friction_estimate_<method>.png`` to
     python scripts/merge_study_rows.py rain --check   # exit 1 if the .md differs from its CSVs
 
 Where no committed files exist yet, the run's rows become them. A method already committed, a
-run whose columns or title (scenario, steps, seeds, margin) differ, is refused (exit 2).
+run whose columns or title (scenario, steps, seeds, margin) differ, a smoke run, a run with
+failed episodes or a folder that is not a run is refused (exit 2), and nothing is written.
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ from smppi_gym.studies.kart_estimation import estimation_methods, estimation_sec
 from smppi_gym.studies.kart_report import markdown_table
 
 ROOT = Path(__file__).resolve().parent.parent
+FAILED = "\nFailed episodes (left out):"
+"""How run_study's table.md names episodes that failed (the CSVs hold only the others)."""
+SMOKE = "### Smoke run"
 Row = dict[str, Any]
 
 
@@ -81,12 +85,29 @@ def main(argv: Sequence[str] | None = None, root: Path = ROOT) -> int:
         Path(f"{stem}{end}") for end in (".md", "_episodes.csv", "_corners.csv")
     )
     if args.check:
+        if not (page.exists() and episodes.exists()):
+            print(f"{page} or {episodes} does not exist: nothing to check", file=sys.stderr)
+            return 2
         text = page.read_text()
         if study_markdown(title_of(text), args.scenario, read_rows(episodes), corners) != text:
             print(f"{page} differs from its CSVs", file=sys.stderr)
             return 1
         return 0
-    title = title_of((args.run / "table.md").read_text())
+    missing = [
+        str(args.run / n) for n in ("table.md", "episodes.csv") if not (args.run / n).exists()
+    ]
+    if missing:
+        print(f"not a kart-study run folder: {', '.join(missing)} missing", file=sys.stderr)
+        return 2
+    run_table = (args.run / "table.md").read_text()
+    if FAILED in run_table or run_table.startswith(SMOKE):
+        print(
+            f"{args.run}: a smoke run or one with failed episodes; rerun it (the failed "
+            "episodes, or without --quick) before merging",
+            file=sys.stderr,
+        )
+        return 2
+    title = title_of(run_table)
     if page.exists() and title_of(page.read_text()) != title:
         print(f"the run's title {title!r} differs from {page}'s", file=sys.stderr)
         return 2

@@ -72,6 +72,20 @@ def test_rows_committed_already_or_another_title_are_refused_and_nothing_changes
     assert {p.name: p.read_text() for p in results.iterdir()} == merged
 
 
+def test_a_folder_that_is_not_a_run_a_smoke_run_or_failed_episodes_are_refused(tmp_path):
+    run = _split(tmp_path, "mppi_assumed")
+    results = tmp_path / "docs" / "results" / "kart_study"
+    before = {p.name: p.read_text() for p in results.iterdir()}
+    assert merge.main(["low", str(tmp_path / "nowhere")], root=tmp_path) == 2
+    table = (run / "table.md").read_text()
+    (run / "table.md").write_text(table + "\nFailed episodes (left out): x: boom\n")
+    assert merge.main(["low", str(run)], root=tmp_path) == 2
+    (run / "table.md").write_text("### Smoke run (--quick, not a result): " + table[4:])
+    assert merge.main(["low", str(run)], root=tmp_path) == 2
+    assert {p.name: p.read_text() for p in results.iterdir()} == before
+    assert merge.main(["rain", "--check"], root=tmp_path) == 2  # no rain files there
+
+
 def test_the_check_catches_an_edited_table(tmp_path):
     run = _split(tmp_path, "reference_driver")
     assert merge.main(["low", str(run)], root=tmp_path) == 0

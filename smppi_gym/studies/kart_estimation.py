@@ -243,12 +243,11 @@ def estimation_summary(
     rows: Sequence[dict[str, Any]], passes: Sequence[dict[str, Any]], from_lap: int = 2
 ) -> str:
     """Markdown: per method of the study ``rows`` (:func:`smppi_gym.studies.kart.episode_row`)
-    its episodes, laps, resets and where (``reset_corners``, each place once with its
-    count; 0 is a straight), the mean lap time
-    pooled over all laps and seeds, its difference from the true-friction row of the same
-    controller (:data:`ESTIMATION_PAIRS`), and, for agents that trace an estimate (``passes``,
-    :func:`corner_passes`), the excited corner-laps from lap ``from_lap`` on, how many miss
-    :data:`ERROR_TARGET` and the worst |error|."""
+    its episodes, laps, resets and where (``reset_corners``, each place once with its count;
+    0 is a straight), the mean lap time pooled over all laps and seeds, its difference from
+    the true-friction row of the same controller (:data:`ESTIMATION_PAIRS`), and, for agents
+    that trace an estimate (``passes``, :func:`corner_passes`), the excited corner-laps from
+    lap ``from_lap`` on, how many miss :data:`ERROR_TARGET` and the worst |error|."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     by_method = {m: [r for r in rows if r["method"] == m] for m in methods}
     pooled = {m: pooled_lap_time(by_method[m]) for m in methods}
