@@ -25,8 +25,8 @@ from smppi_gym.envs.kart.track import make_track, unwrap_s
 from smppi_gym.envs.kart.vector import KartTrackVectorEnv
 
 ENV_ID = "smppi_gym/KartTrack-v0"
-MODES = ("paper", "track", "full", "paper_mu")
-OBS_SIZE = {"paper": 6, "track": 15, "full": 10, "paper_mu": 10}
+MODES = ("paper", "track", "full", "paper_mu", "track_history")
+OBS_SIZE = {"paper": 6, "track": 15, "full": 10, "paper_mu": 10, "track_history": 44}
 
 
 def _only_box_warnings(caught: list[warnings.WarningMessage]) -> list[str]:
@@ -119,6 +119,42 @@ def test_paper_mu_observation_is_the_paper_state_then_the_friction_ahead():
     np.testing.assert_array_equal(obs["paper_mu"][:6], obs["paper"])
     np.testing.assert_array_equal(obs["paper_mu"][6:], obs["track"][9:13])
     assert len(set(obs["paper_mu"][6:].tolist())) > 1
+
+
+def test_track_history_is_the_blind_track_observation_stacked_through_resets():
+    """Newest first, the track observation without its friction values (indices 9-12), padded
+    with the first observation after reset() and after an off-track reset, as gymnasium's
+    FrameStackObservation pads; no value of it moves with the road friction ahead."""
+    history, track = KartTrackEnv(observation="track_history"), KartTrackEnv(observation="track")
+    # C1 (from s = 30 m) at 0.5 instead of 0.95: "track" sees it 40 m ahead, track_history never.
+    wet_c1 = {"corner_mu": [0.5, 0.85, 0.75, 0.65, 0.55, 0.45], "base_mu": 0.8}
+    wet = {m: KartTrackEnv("custom", observation=m, **wet_c1) for m in ("track", "track_history")}
+    blind = np.r_[0:9, 13:15]
+
+    def stacked(frames):  # oldest first in, newest first out
+        return np.concatenate(frames[::-1])
+
+    obs_h, _ = history.reset(seed=0)
+    obs_t, _ = track.reset(seed=0)
+    for env in wet.values():
+        env.reset(seed=0)
+    frames = [obs_t[blind]] * 4
+    np.testing.assert_array_equal(obs_h, stacked(frames))
+    resets = 0
+    for k in range(300):
+        a = np.array([4.0 * math.sin(0.03 * k), 14.0])
+        obs_h, *_ = history.step(a)
+        obs_t, _, _, _, info = track.step(a)
+        frames = [obs_t[blind]] * 4 if info["off_track"] else [*frames[1:], obs_t[blind]]
+        np.testing.assert_array_equal(obs_h, stacked(frames))
+        resets = info["resets"]
+        if k < 10:  # before C1 both cars drive alike on either friction
+            wet_t, *_ = wet["track"].step(a)
+            assert wet_t[12] == 0.5 and obs_t[12] == np.float32(0.95)  # 40 m ahead: C1
+            np.testing.assert_array_equal(wet["track_history"].step(a)[0], obs_h)
+    assert resets >= 1  # the comparison covered an off-track reset
+    assert history.observation_space.shape == (44,)
+    np.testing.assert_array_equal(history.reset(seed=0)[0][:11], history.reset(seed=0)[0][33:])
 
 
 def test_seeded_determinism():
@@ -338,6 +374,7 @@ def test_fuzz_long_random_runs_every_scenario():
         {"observation": "paper", "normalize_actions": True, "direction": "cw"},
         {"observation": "full", "off_track": "terminate", "scenario": "appendix"},
         {"observation": "track", "open_area": True, "mu": 0.8},
+        {"observation": "track_history", "normalize_actions": True},
     ],
 )
 def test_vector_env_n1_equals_single_env(kwargs):

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-OBSERVATION_MODES = ("paper", "track", "full", "paper_mu")
+OBSERVATION_MODES = ("paper", "track", "full", "paper_mu", "track_history")
 OFF_TRACK_MODES = ("reset", "terminate")
 
 

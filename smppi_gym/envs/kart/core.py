@@ -30,7 +30,7 @@ from smppi_gym.envs.kart.geometry import (
 )
 from smppi_gym.envs.kart.laps import slip_angle
 from smppi_gym.envs.kart.scenario import KartScenario
-from smppi_gym.envs.kart.spaces import LOOKAHEAD, start_state
+from smppi_gym.envs.kart.spaces import HISTORY_STEPS, LOOKAHEAD, start_state
 from smppi_gym.envs.kart.vehicle_numba import step_batch
 
 FloatArray = NDArray[np.float64]
@@ -212,15 +212,16 @@ def observe(
         elif mode == 2:  # full: the plant state, psi wrapped
             out[k, :] = x
             out[k, 2] = psi
-        else:  # track
+        else:  # track; track_history's newest step: the same without the friction
             features_into(proj[k, 0], g, zones, zone_mu[k], length, lookahead, feats)
             out[k, 0] = proj[k, 1]
             out[k, 1] = wrap_angle(psi - proj[k, 2])
             out[k, 2], out[k, 3], out[k, 4] = x[3], x[4], x[5]
+            n_feats = m if mode == 4 else 2 * m
             # A slice, not an element loop: numba compiles the loop into ~10x slower code.
-            out[k, 5 : 5 + 2 * m] = feats
-            out[k, 5 + 2 * m] = prev_action[k, 0]
-            out[k, 6 + 2 * m] = prev_action[k, 1]
+            out[k, 5 : 5 + n_feats] = feats[:n_feats]
+            out[k, 5 + n_feats] = prev_action[k, 0]
+            out[k, 6 + n_feats] = prev_action[k, 1]
 
 
 @jit
@@ -334,7 +335,12 @@ class KartCore:
         self._half_width = float(scenario.course.half_width)
         self._lookahead = np.array(LOOKAHEAD)
         m = len(LOOKAHEAD)
-        self.obs_size = {0: 6, 1: 5 + 2 * m + 2, 2: V.N_STATE, 3: 6 + m}[self._mode]
+        self._step_size = 5 + (m if self._mode == 4 else 2 * m) + 2  # track's, one step
+        self.obs_size = {0: 6, 1: self._step_size, 2: V.N_STATE, 3: 6 + m}.get(
+            self._mode, HISTORY_STEPS * self._step_size
+        )
+        # track_history: (N, HISTORY_STEPS, step values), newest first (see _push_history).
+        self._history = np.zeros((n, HISTORY_STEPS, self._step_size), dtype=np.float32)
         self.states = np.zeros((n, V.N_STATE))
         self.proj = np.zeros((n, 4))
         self.zone = np.zeros(n, dtype=np.int64)
@@ -393,6 +399,8 @@ class KartCore:
         self.resets[mask] = 0
         self.steps[mask] = 0
         self.off[mask] = False
+        if self._mode == 4:
+            self._push_history(mask)
 
     # ---- stepping ---------------------------------------------------------------------------
 
@@ -453,14 +461,32 @@ class KartCore:
             self.resets,
             self.steps,
         )
+        if self._mode == 4:  # the cars put back at the start begin a new stack
+            self._push_history(off if not self.terminate_off else np.zeros_like(off))
         return StepRecord(s_prev, delta, reward, off, lapped, terminated, new, proj)
 
     # ---- observations and infos -------------------------------------------------------------
 
     def observations(self) -> NDArray[np.float32]:
         """The observations ``(N, obs_size)`` float32 (a fresh array)."""
+        if self._mode == 4:
+            return self._history.reshape(self.num_cars, -1).copy()
+        return self._observe(self.obs_size)
+
+    def _push_history(self, fresh: BoolArray) -> None:
+        """``track_history``: the newest step's values in front of the stack; the cars of
+        ``fresh`` (put at a start) get a stack of their current values only, as gymnasium's
+        ``FrameStackObservation`` pads a reset with its first observation."""
+        if self._mode != 4:
+            return
+        now = self._observe(self._step_size)
+        history = np.concatenate((now[:, None], self._history[:, :-1]), axis=1)
+        history[fresh] = now[fresh, None]
+        self._history = history
+
+    def _observe(self, size: int) -> NDArray[np.float32]:
         g = self.geometry
-        out = np.empty((self.num_cars, self.obs_size), dtype=np.float32)
+        out = np.empty((self.num_cars, size), dtype=np.float32)
         observe(
             self._mode,
             self.states,

@@ -45,6 +45,13 @@ previous action (in the action space's units; zeros after a reset).
 friction at 0, 10, 20, 40 m ahead along s (the friction features of ``"track"``), 10 values: what
 a friction-aware learned model plans from (``vehicle_mlp_mu``, see docs/vehicle_model.md).
 
+``observation="track_history"`` (not in the paper), what a policy not told the friction sees:
+``"track"`` without its four friction values (11 values: lateral offset, heading error, v_x, v_y,
+r, the curvature at 0, 10, 20, 40 m ahead, the previous action), now and at each of the last
+three steps, newest first (44 values; after a reset or an off-track reset every slot holds the
+first observation, as with gymnasium's ``FrameStackObservation``): from how the car answered its
+last actions a policy can judge the grip without being told it.
+
 ``observation="full"``, the whole plant state (10 values, the layout of
 :data:`~smppi_gym.envs.kart.vehicle.STATE_NAMES`): X, Y, psi (wrapped), v_x, v_y, r, road-wheel
 angle delta, PI integrator, gear, shift timer. With it an MPC using the oracle twin
@@ -209,7 +216,7 @@ class KartTrackEnv(ScenarioAttributes, gym.Env[np.ndarray, np.ndarray]):
         corner_mu: Sequence[float] | None = None,
         base_mu: float | None = None,
         direction: Literal["ccw", "cw"] = "ccw",
-        observation: Literal["paper", "track", "full", "paper_mu"] = "paper",
+        observation: Literal["paper", "track", "full", "paper_mu", "track_history"] = "paper",
         normalize_actions: bool = False,
         n_laps: int = 5,
         off_track: Literal["reset", "terminate"] = "reset",

@@ -28,6 +28,9 @@ FloatArray = NDArray[np.float64]
 LOOKAHEAD = (0.0, 10.0, 20.0, 40.0)
 """Look-ahead distances (m along s) of the curvature and friction features of ``"track"`` (and
 the friction of ``"paper_mu"``)."""
+HISTORY_STEPS = 4
+"""Steps ``"track_history"`` stacks: its friction-blind track features now and at the last three
+control steps (0.3 s), so that a policy can read the grip from how the car answered its actions."""
 RESET_OPTIONS = ("s", "lateral", "heading", "speed", "state")
 POSITION_MARGIN = 20.0
 """m beyond the track edges that the observation bounds on positions allow."""
@@ -38,8 +41,8 @@ OPEN_AREA_EXTENT = 1.0e5
 def observation_space(
     mode: str, params: VehicleParams, geometry: TrackGeometry, normalize: bool = False
 ) -> spaces.Box:
-    """The float32 Box of observation ``mode`` (``"paper"``, ``"track"``, ``"full"`` or
-    ``"paper_mu"``).
+    """The float32 Box of observation ``mode`` (``"paper"``, ``"track"``, ``"full"``,
+    ``"paper_mu"`` or ``"track_history"``).
 
     All bounds are finite: positions lie within the track's bounding box plus a margin (the car
     is put back or the episode ends once its centre is 4 m off the centre line), or within
@@ -64,13 +67,16 @@ def observation_space(
         m = len(LOOKAHEAD) if mode == "paper_mu" else 0
         low = [0.0, -vmax, -rmax, x_lo, y_lo, -pi, *([0.0] * m)]
         high = [vmax, vmax, rmax, x_hi, y_hi, pi, *([params.mu_max] * m)]
-    elif mode == "track":
+    elif mode in ("track", "track_history"):
         m = len(LOOKAHEAD)
         a_lo, a_hi = (
             ([-1.0, -1.0], [1.0, 1.0]) if normalize else (params.action_low, params.action_high)
         )
-        low = [lat_lo, -pi, 0.0, -vmax, -rmax, *([-kmax] * m), *([0.0] * m), *a_lo]
-        high = [lat_hi, pi, vmax, vmax, rmax, *([kmax] * m), *([params.mu_max] * m), *a_hi]
+        mu_lo, mu_hi = ([0.0] * m, [params.mu_max] * m) if mode == "track" else ([], [])
+        low = [lat_lo, -pi, 0.0, -vmax, -rmax, *([-kmax] * m), *mu_lo, *a_lo]
+        high = [lat_hi, pi, vmax, vmax, rmax, *([kmax] * m), *mu_hi, *a_hi]
+        if mode == "track_history":
+            low, high = low * HISTORY_STEPS, high * HISTORY_STEPS
     else:
         lock, imax = params.road_wheel_lock, params.integrator_max
         low = [x_lo, y_lo, -pi, 0.0, -vmax, -rmax, -lock, -imax, 1.0, 0.0]

@@ -63,7 +63,7 @@ class KartTrackVectorEnv(ScenarioAttributes, VectorEnv):
         corner_mu: Sequence[float] | None = None,
         base_mu: float | None = None,
         direction: Literal["ccw", "cw"] = "ccw",
-        observation: Literal["paper", "track", "full", "paper_mu"] = "paper",
+        observation: Literal["paper", "track", "full", "paper_mu", "track_history"] = "paper",
         normalize_actions: bool = False,
         n_laps: int = 5,
         off_track: Literal["reset", "terminate"] = "reset",
