@@ -55,11 +55,14 @@ ESTIMATION_METHODS = (
     "smppi_assumed",
     "mppi_assumed",
     "sac_heldout",
+    "sac_blind",
     "reference_driver",
 )
 """The unknown-friction study's rows on every scenario (``kart-study --estimation``): SMPPI and
 MPPI with the friction estimated, told the truth (the upper bound) and assuming 0.8 everywhere,
-all through ``vehicle_mlp_mu_low``; the held-out SAC; the friction-aware reference driver."""
+all through ``vehicle_mlp_mu_low``; the held-out SAC (told the friction ahead by its
+observation) and the SAC not told it (``track_history``); the friction-aware reference
+driver."""
 ESTIMATION_VALIDATION_METHODS = (
     "mppi_action_cost_estimated",
     "mppi_sgf_noise_estimated",
