@@ -2,8 +2,9 @@
 
 Builds the shipped ``mppi`` and ``smppi`` presets for ``smppi_gym/KartTrack-v0`` through the
 agent factory (``--models``: the learned vehicle model with its default h = 4 and its
-paper-protocol h = 2 weights, the friction-aware h = 2 model of the kart study, the oracle twin,
-the twin compiled), drives the
+paper-protocol h = 2 weights, the friction-aware h = 2 models of the kart studies told the
+friction, the ``_estimated`` presets that estimate it, the oracle twin, the twin compiled),
+drives the
 validation scenario from a standing start with the reference driver for a few seconds so the
 states are realistic, then times ``agent.act`` on the observations that follow. Every variant
 sees the same observations, and calls are interleaved round-robin so load from other processes
@@ -33,6 +34,7 @@ Usage::
     python benchmarks/bench_kart_mpc.py --threads 1 --rounds 5 --out runs/bench/kart_mpc.json
     python benchmarks/bench_kart_mpc.py --models paper --samples 10000 --with-torch-threads
     python benchmarks/bench_kart_mpc.py --models mu --samples 10000 --tail 300
+    python benchmarks/bench_kart_mpc.py --models mu_low estimated --samples 10000
 """
 
 from __future__ import annotations
@@ -108,27 +110,32 @@ def observations(steps: int, warmup_steps: int, observation: str) -> list[tuple[
     return seen
 
 
-MODELS = ("default", "paper", "mu", "oracle", "oracle-compiled")
+MODELS = ("default", "paper", "mu", "mu_low", "estimated", "oracle", "oracle-compiled")
 """The learned model's shipped weights (default h = 4, the paper-protocol h = 2, the
-friction-aware h = 2 ``vehicle_mlp_mu``), the oracle twin, and the twin compiled
-(``model_options = {compile = true}``)."""
+friction-aware h = 2 ``vehicle_mlp_mu`` and ``vehicle_mlp_mu_low``, told the friction ahead),
+``estimated`` (the ``<method>_estimated`` preset: ``vehicle_mlp_mu_low`` on the paper
+observation with the friction estimated online, the estimator's scoring inside the act), the
+oracle twin, and the twin compiled (``model_options = {compile = true}``)."""
 
 
-VARIANT = {"mu": "friction"}
+VARIANT = {"mu": "friction", "mu_low": "friction_low", "estimated": "friction_low"}
 """The shipped variant name of a ``--models`` name, where they differ."""
 
 
 def observation_of(model: str) -> str:
     """The env observation an agent planning with ``model`` reads."""
-    return "full" if model.startswith("oracle") else "paper_mu" if model == "mu" else "paper"
+    if model.startswith("oracle"):
+        return "full"
+    return "paper_mu" if model in ("mu", "mu_low") else "paper"
 
 
 def build(method: str, samples: int, model: str) -> Any:
-    _, table = load_agent_preset(method, KART_ID)
+    preset = f"{method}_estimated" if model == "estimated" else method
+    _, table = load_agent_preset(preset, KART_ID)
     env_kwargs: dict[str, Any] = {"scenario": "validation", "observation": observation_of(model)}
     if model.startswith("oracle"):
         table = dict(table, model="oracle", model_options={"compile": model == "oracle-compiled"})
-    elif model != "default":
+    elif model not in ("default", "estimated"):
         table = dict(table, model_options={"weights": f"vehicle_mlp_{model}"})
     return make_mpc_agent(
         KART_ID,

@@ -367,7 +367,7 @@ def test_a_grid_through_a_validation_corner_value_is_refused():
         RandomCornerFriction(gym.make(KART_ID), base_mu=(0.6, 1.0), grid_step=0.3)
 
 
-@pytest.mark.parametrize("preset", ["sac", "sac_heldout"])
+@pytest.mark.parametrize("preset", ["sac", "sac_heldout", "sac_blind"])
 def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction(preset):
     """The frictions the SAC preset's training env really drives on (reset after reset, as
     `train-rl` builds it) and its selection env's: none within 0.1 (max-norm over the six corners
@@ -402,7 +402,7 @@ def test_the_held_out_sac_never_trains_or_selects_on_the_validation_friction(pre
         driven.append((env.unwrapped.friction, distance(env)))
     assert len({f for f, _ in driven}) == 20  # a fresh draw at every reset
     assert min(d for _, d in driven) >= 0.1
-    if preset == "sac_heldout":
+    if preset in ("sac_heldout", "sac_blind"):
         grid = {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0}
         values = {mu for f, _ in driven for mu in (*f.corner_mu, f.base_mu)}
         assert values <= grid and len(values) == len(grid)
@@ -562,7 +562,12 @@ def test_the_study_env_ignores_the_seed_so_one_baseline_run_stands_for_all():
 
 
 @pytest.mark.parametrize(
-    ("preset", "policy"), [("sac", "kart_track_sac"), ("sac_heldout", "kart_track_sac_heldout")]
+    ("preset", "policy"),
+    [
+        ("sac", "kart_track_sac"),
+        ("sac_heldout", "kart_track_sac_heldout"),
+        ("sac_blind", "kart_track_sac_blind"),
+    ],
 )
 def test_a_shipped_kart_sac_was_trained_as_its_preset_says(preset, policy):
     """The shipped policy's metadata is its preset's recipe, key by key (friction draw included),
@@ -578,3 +583,32 @@ def test_a_shipped_kart_sac_was_trained_as_its_preset_says(preset, policy):
     assert meta["env_kwargs"] == table["env_kwargs"] and meta["algo"] == table["algo"]
     assert {k: meta["hyperparams"][k] for k in table["hyperparams"]} == table["hyperparams"]
     assert {k: meta["training"][k] for k in table["training"]} == table["training"]
+
+
+def test_the_sac_not_told_the_friction_cannot_see_it_ahead():
+    """On two roads that differ only in C1 (from s = 30 m; 0.95 against 0.5), sac_blind acts
+    bit-identically while the car is short of C1; sac_heldout, told the friction 40 m ahead,
+    does not (so the test would fail for a policy that reads it)."""
+    pytest.importorskip("stable_baselines3")
+    from smppi_gym.agents import agent_env_kwargs, make_agent
+
+    roads = [
+        {"scenario": "validation"},
+        {"corner_mu": [0.5, 0.85, 0.75, 0.65, 0.55, 0.45], "base_mu": 0.8, "scenario": "custom"},
+    ]
+    parted = {}
+    for preset in ("sac_blind", "sac_heldout"):
+        runs = []
+        for road in roads:
+            kwargs = agent_env_kwargs(KART_ID, preset, road)
+            env, agent = gym.make(KART_ID, **kwargs), make_agent(KART_ID, preset, env_kwargs=kwargs)
+            obs, info = env.reset(seed=0)
+            agent.reset(seed=0)
+            actions = []
+            while info["s"] < 25.0:  # C1 starts at 30 m
+                action = agent.act(obs, info)
+                actions.append(action)
+                obs, _, _, _, info = env.step(action)
+            runs.append(np.array(actions[:20]))
+        parted[preset] = not np.array_equal(*runs)
+    assert parted == {"sac_blind": False, "sac_heldout": True}
