@@ -26,7 +26,8 @@ AGENT_PRESETS = [
     *("smppi_mu", "smppi_mu_low", "mppi_mu_low", "smppi_assumed", "mppi_assumed"),
     *("smppi_estimated", "mppi_estimated", "smppi_no_omega_estimated"),
     *("mppi_action_cost_estimated", "mppi_sgf_noise_estimated", "mppi_sgf_control_estimated"),
-    *("sac", "sac_heldout", "sac_blind", "td3", "ppo", "reference_driver", "reference_driver_blind"),
+    *("sac", "sac_heldout", "sac_blind", "td3", "ppo"),
+    *("reference_driver", "reference_driver_blind"),
 ]
 ENV_PRESETS = [
     "kart_low",
