@@ -371,14 +371,16 @@ def _spread(values: Sequence[float], digits: int) -> str:
 
 
 BENCH_RUNS = RESULTS / "bench_kart_mpc_runs"
+BENCH_RUNS_MACHINE_C = RESULTS / "bench_kart_mpc_runs_machine_c"
+"""The same five runs on machine C (docs/performance.md)."""
 
 
-def bench_kart_mpc_runs() -> str:
+def bench_kart_mpc_runs(folder: Path = BENCH_RUNS) -> str:
     """The friction-aware model's act at K = 10000 against its floor over repeated runs
-    (results/bench_kart_mpc_runs/{2threads,1thread}_run*.json): min / median / max."""
+    (``folder``/{2threads,1thread}_run*.json): min / median / max."""
     body = []
     for threads, pattern in ((2, "2threads_run*.json"), (1, "1thread_run*.json")):
-        docs = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob(pattern))]
+        docs = [json.loads(p.read_text()) for p in sorted(folder.glob(pattern))]
         rates = [d["meta"]["sgemm_gflops"] for d in docs]
         for method in ("mppi", "smppi"):
             rows = [r for d in docs for r in d["rows"] if r["method"] == method]
@@ -398,10 +400,10 @@ def bench_kart_mpc_runs() -> str:
     return table((*head, "act / floor (folded net)"), body)
 
 
-def bench_kart_mpc_tail() -> str:
+def bench_kart_mpc_tail(folder: Path = BENCH_RUNS) -> str:
     """Closed-loop act times along the validation lap over repeated runs
-    (results/bench_kart_mpc_runs/tail_run*.json): min / median / max over the runs."""
-    docs = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob("tail_run*.json"))]
+    (``folder``/tail_run*.json): min / median / max over the runs."""
+    docs = [json.loads(p.read_text()) for p in sorted(folder.glob("tail_run*.json"))]
     body = []
     for method in ("mppi", "smppi"):
         rows = [r for d in docs for r in d["rows"] if r["method"] == method]
@@ -483,6 +485,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "bench-kart-mpc": bench_kart_mpc,
     "bench-kart-mpc-runs": bench_kart_mpc_runs,
     "bench-kart-mpc-tail": bench_kart_mpc_tail,
+    "bench-kart-mpc-runs-machine-c": lambda: bench_kart_mpc_runs(BENCH_RUNS_MACHINE_C),
+    "bench-kart-mpc-tail-machine-c": lambda: bench_kart_mpc_tail(BENCH_RUNS_MACHINE_C),
     "kart-performance": lambda: bench_kart_mpc_sentence() + kart_k_sweep_sentence(),
     "bench-kart-oracle": bench_kart_oracle,
     "kart-rain-estimated": lambda: kart_estimated("rain"),
