@@ -416,27 +416,42 @@ def bench_kart_mpc_tail(folder: Path = BENCH_RUNS) -> str:
     return table((*head, "over 100 ms (worst run)"), body)
 
 
-def bench_kart_mpc_sentence() -> str:
-    """The README's sentence on the kart act against its floor and its tail (the 2-thread and
-    the tail runs of results/bench_kart_mpc_runs/)."""
-    runs = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob("2threads_run*.json"))]
-    tails = [json.loads(p.read_text()) for p in sorted(BENCH_RUNS.glob("tail_run*.json"))]
+def _bench_kart_mpc_clause(folder: Path) -> str:
+    """What the 2-thread and tail runs of ``folder`` say: median act ms per method, the range
+    of act / floor, the worst p99, each against its target."""
+    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("2threads_run*.json"))]
+    tails = [json.loads(p.read_text()) for p in sorted(folder.glob("tail_run*.json"))]
 
     def rows(docs: list[dict], method: str) -> list[dict]:
         return [r for d in docs for r in d["rows"] if r["method"] == method]
 
     acts = {m: statistics.median(r["act_ms"] for r in rows(runs, m)) for m in ("mppi", "smppi")}
     ratios = [r["ratio_paper_net"] for m in ("mppi", "smppi") for r in rows(runs, m)]
+    met = {m: sum(r["ratio_paper_net"] <= 1.5 for r in rows(runs, m)) for m in ("mppi", "smppi")}
     p99 = {m: max(r["p99_ms"] for r in rows(tails, m)) for m in ("mppi", "smppi")}
-    floor_met = "met" if max(ratios) <= 1.5 else "missed"
+    floor_met = (
+        "missed in every run"
+        if not any(met.values())
+        else f"met in {met['mppi']} (MPPI) and {met['smppi']} (SMPPI) of {len(runs)} runs"
+    )
     tail_met = "met" if max(p99.values()) < 100 else "missed"
     return (
-        f"At the paper's size (K = 10000, T = 40, the friction-aware model, 2 cores) a kart act "
-        f"takes {acts['mppi']:.0f} ms (MPPI) and {acts['smppi']:.0f} ms (SMPPI), "
+        f"{acts['mppi']:.0f} ms (MPPI) and {acts['smppi']:.0f} ms (SMPPI), "
         f"{min(ratios):.2f}–{max(ratios):.2f}× the floor of its network's arithmetic over "
-        f"{len(runs)} runs (target 1.5×: {floor_met}); the worst p99 of {len(tails)} runs of "
-        f"200 closed-loop acts is {p99['mppi']:.0f} / {p99['smppi']:.0f} ms (target under the "
-        f"100 ms period: {tail_met}).\n"
+        f"{len(runs)} runs (target 1.5×: {floor_met}), the worst p99 of {len(tails)} runs of "
+        f"200 closed-loop acts {p99['mppi']:.0f} / {p99['smppi']:.0f} ms (target under the "
+        f"100 ms period: {tail_met})"
+    )
+
+
+def bench_kart_mpc_sentence() -> str:
+    """The README's sentence on the kart act against its floor and its tail, on machine A
+    (results/bench_kart_mpc_runs/) and machine C (..._machine_c/)."""
+    return (
+        "At the paper's size (K = 10000, T = 40, the friction-aware model, 2 cores) a kart act "
+        f"takes, on machine A (Zen 3), {_bench_kart_mpc_clause(BENCH_RUNS)}; on machine C "
+        f"(Zen 5), {_bench_kart_mpc_clause(BENCH_RUNS_MACHINE_C)} "
+        "([performance](docs/performance.md)).\n"
     )
 
 
