@@ -154,7 +154,8 @@ def test_track_history_is_the_blind_track_observation_stacked_through_resets():
             np.testing.assert_array_equal(wet["track_history"].step(a)[0], obs_h)
     assert resets >= 1  # the comparison covered an off-track reset
     assert history.observation_space.shape == (44,)
-    np.testing.assert_array_equal(history.reset(seed=0)[0][:11], history.reset(seed=0)[0][33:])
+    obs_h, _ = history.reset(seed=0)  # a used stack starts over
+    np.testing.assert_array_equal(obs_h, np.tile(obs_h[:11], 4))
 
 
 def test_seeded_determinism():

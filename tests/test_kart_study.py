@@ -609,6 +609,7 @@ def test_the_sac_not_told_the_friction_cannot_see_it_ahead():
                 action = agent.act(obs, info)
                 actions.append(action)
                 obs, _, _, _, info = env.step(action)
+            assert len(actions) >= 20
             runs.append(np.array(actions[:20]))
         parted[preset] = not np.array_equal(*runs)
     assert parted == {"sac_blind": False, "sac_heldout": True}

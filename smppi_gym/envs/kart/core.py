@@ -335,12 +335,14 @@ class KartCore:
         self._half_width = float(scenario.course.half_width)
         self._lookahead = np.array(LOOKAHEAD)
         m = len(LOOKAHEAD)
-        self._step_size = 5 + (m if self._mode == 4 else 2 * m) + 2  # track's, one step
-        self.obs_size = {0: 6, 1: self._step_size, 2: V.N_STATE, 3: 6 + m}.get(
-            self._mode, HISTORY_STEPS * self._step_size
-        )
+        self._stacked = observation == "track_history"
+        self._step_size = 5 + (m if self._stacked else 2 * m) + 2  # track's values of one step
+        stack = HISTORY_STEPS * self._step_size
+        self.obs_size = (6, self._step_size, V.N_STATE, 6 + m, stack)[self._mode]
         # track_history: (N, HISTORY_STEPS, step values), newest first (see _push_history).
-        self._history = np.zeros((n, HISTORY_STEPS, self._step_size), dtype=np.float32)
+        self._history = np.zeros(
+            (n, HISTORY_STEPS if self._stacked else 0, self._step_size), np.float32
+        )
         self.states = np.zeros((n, V.N_STATE))
         self.proj = np.zeros((n, 4))
         self.zone = np.zeros(n, dtype=np.int64)
@@ -399,7 +401,7 @@ class KartCore:
         self.resets[mask] = 0
         self.steps[mask] = 0
         self.off[mask] = False
-        if self._mode == 4:
+        if self._stacked:
             self._push_history(mask)
 
     # ---- stepping ---------------------------------------------------------------------------
@@ -461,7 +463,7 @@ class KartCore:
             self.resets,
             self.steps,
         )
-        if self._mode == 4:  # the cars put back at the start begin a new stack
+        if self._stacked:  # the cars put back at the start begin a new stack
             self._push_history(off if not self.terminate_off else np.zeros_like(off))
         return StepRecord(s_prev, delta, reward, off, lapped, terminated, new, proj)
 
@@ -469,7 +471,7 @@ class KartCore:
 
     def observations(self) -> NDArray[np.float32]:
         """The observations ``(N, obs_size)`` float32 (a fresh array)."""
-        if self._mode == 4:
+        if self._stacked:
             return self._history.reshape(self.num_cars, -1).copy()
         return self._observe(self.obs_size)
 
@@ -477,8 +479,6 @@ class KartCore:
         """``track_history``: the newest step's values in front of the stack; the cars of
         ``fresh`` (put at a start) get a stack of their current values only, as gymnasium's
         ``FrameStackObservation`` pads a reset with its first observation."""
-        if self._mode != 4:
-            return
         now = self._observe(self._step_size)
         history = np.concatenate((now[:, None], self._history[:, :-1]), axis=1)
         history[fresh] = now[fresh, None]
