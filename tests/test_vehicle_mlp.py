@@ -153,7 +153,7 @@ def test_compiled_advance_equals_the_tensor_ops(dtype, friction):
     k, rows = 5000, model.pair + friction + 1
     frame = torch.randn(6, k, generator=gen, dtype=dtype) * 5.0
     delta = torch.randn(3, k, generator=gen, dtype=dtype)
-    pairs = torch.randn(4, rows, k, generator=gen, dtype=dtype)
+    pairs = torch.randn(k, 4, rows, generator=gen, dtype=dtype)
     distance = torch.rand(k * friction, generator=gen, dtype=dtype) * 50.0
     state = torch.zeros(model.state_size, dtype=dtype)
     if friction:
@@ -175,14 +175,14 @@ def test_compiled_advance_equals_the_tensor_ops(dtype, friction):
         torch.testing.assert_close(a, b, rtol=tol, atol=tol)
     new_frame, new_pairs, new_distance = after[True]
     assert not torch.equal(new_frame, frame)
-    torch.testing.assert_close(new_pairs[[0, 3]], pairs[[0, 3]], rtol=0, atol=0)  # untouched
+    torch.testing.assert_close(new_pairs[:, [0, 3]], pairs[:, [0, 3]], rtol=0, atol=0)  # untouched
     if friction:
         # v_x dt, then (v_x + dv_x) dt to the row-2 friction, then (v_x + 2 dv_x) dt
         travelled = distance + model.dt * (2 * frame[3] + delta[0])
         mu = friction_along_path(state[-FRICTION_STATE:-1].expand(k, -1), travelled)
         final = travelled + model.dt * (frame[3] + 2 * delta[0])
         torch.testing.assert_close(new_distance, final, rtol=tol, atol=tol)
-        torch.testing.assert_close(new_pairs[2, model.pair], mu, rtol=tol, atol=tol)
+        torch.testing.assert_close(new_pairs[:, 2, model.pair], mu, rtol=tol, atol=tol)
 
 
 def test_history_shifts_and_pose_integrates_velocity():
@@ -404,6 +404,56 @@ def test_rollout_in_sample_blocks_on_threads_equals_one_block(monkeypatch, frict
     assert len(seen) == 2 and len(model._buffers) == 2
     calls = sorted(c for per_thread in seen.values() for c in per_thread)
     assert calls == sorted((t, n, 1, True) for t in range(4) for n in (10, 11))
+
+
+@pytest.mark.parametrize("variant", ["friction", "paper", None])
+def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant):
+    """On the CPU in float32 the hidden layers run through oneDNN's fused linear + ReLU (the
+    last one with weights and input swapped, so its output is feature-major); every planning
+    state the cost sees is bit for bit the one of the same layers through torch's ``mm``, on
+    the shipped nets, for a block whose size is a multiple of 8 and one that is not. float64
+    and other devices take the ``mm``."""
+    from smppi_gym.models import learned_vehicle
+    from smppi_gym.models.vehicle_training import load_default_vehicle_model, load_vehicle_variant
+
+    net, _ = load_default_vehicle_model() if variant is None else load_vehicle_variant(variant)
+    model = LearnedVehicleModel(net)
+    assert model._linear is learned_vehicle._LINEAR_ONEDNN
+    assert LearnedVehicleModel(net, dtype=torch.float64)._linear is learned_vehicle._LINEAR_MM
+    # Each hidden layer passes on the 1 its successor's bias weighs.
+    widths = [w.shape[0] for w in model.hidden_layers]
+    assert [w.shape[1] for w in model.hidden_layers[1:]] == widths[:-1]
+    assert model.output_layer.shape == (3, widths[-1])
+    rng = np.random.default_rng(0)
+    state = torch.zeros(model.state_size)
+    state[3:6] = torch.tensor([10.0, 0.3, 0.1])
+    if model.friction:
+        state[-5:] = torch.tensor([0.9, 0.6, 0.6, 0.8, 0.0])
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        for k in (1000, 997):
+            actions = torch.as_tensor(
+                rng.normal(size=(k, 12, 2)) * [0.3, 2.0] + [0.0, 11.0], dtype=torch.float32
+            )
+            seen: dict[str, list[torch.Tensor]] = {"onednn": [], "mm": []}
+            for name, linear in (
+                ("onednn", learned_vehicle._LINEAR_ONEDNN),
+                ("mm", learned_vehicle._LINEAR_MM),
+            ):
+                model._linear = linear
+
+                def record(states, acts, t, seen_here=seen[name]):
+                    seen_here.append(states.clone())
+                    return states[:, 0]
+
+                with torch.inference_mode():
+                    model.rollout(state, actions, record)
+            onednn, mm = torch.stack(seen["onednn"]), torch.stack(seen["mm"])
+            assert torch.isfinite(onednn).all() and onednn.abs().max() > 1.0
+            assert torch.equal(onednn, mm)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_map_blocks_restores_the_thread_count_when_a_block_raises():

@@ -76,11 +76,21 @@ class LearnedVehicleModel:
             POSE_DIM + net.state_dim + self.history_size + FRICTION_STATE * self.friction
         )
         self.layers = fold_layers(self.net)
-        # Transposed, (out, in + 1): the rollout multiplies feature-major (in + 1, K) blocks.
-        self.augmented_layers_t = [
-            w.T.contiguous()
-            for w in augment_layers(self.layers, self.history, self.pair, self.friction)
+        augmented = augment_layers(self.layers, self.history, self.pair, self.friction)
+        # Each hidden layer as (out + 1, in + 1): its augmented weights and a row that passes on
+        # the input's 1 that its bias weighs (the first pair's, then the last entry), so that
+        # every hidden output ends in the 1 the next layer's bias weighs.
+        ones = [self.pair + self.friction] + [w.shape[0] - 1 for w in augmented[1:-1]]
+        self.hidden_layers = [
+            torch.cat((w.T, _unit_row(w.shape[0], one, w)), dim=0).contiguous()
+            for w, one in zip(augmented[:-1], ones, strict=True)
         ]
+        self.output_layer = augmented[-1].T.contiguous()  # (out, in + 1)
+        self._linear = (
+            _LINEAR_ONEDNN
+            if torch.device(device).type == "cpu" and dtype == torch.float32 and _has_onednn()
+            else _LINEAR_MM
+        )
         self._buffers: list[dict[str, torch.Tensor]] = []  # one scratch set per sample block
 
     def predict_change(
@@ -131,16 +141,16 @@ class LearnedVehicleModel:
         shape: tuple[int, ...],
         like: torch.Tensor,
         *,
-        ones_row: bool = False,
+        ones_column: bool = False,
     ) -> torch.Tensor:
         """A reused scratch tensor of ``buffers`` (reallocated only when the shape, dtype or
-        device change); ``ones_row``: its last row (``[..., -1, :]``) is set to 1 when it is
+        device change); ``ones_column``: its last column (``[..., -1]``) is set to 1 when it is
         made (nothing writes there)."""
         buf = buffers.get(name)
         if buf is None or (buf.shape, buf.dtype, buf.device) != (shape, like.dtype, like.device):
             buf = buffers[name] = torch.empty(shape, dtype=like.dtype, device=like.device)
-            if ones_row:
-                buf[..., -1, :] = 1.0
+            if ones_column:
+                buf[..., -1] = 1.0
         return buf
 
     def _friction_terms(self, state: torch.Tensor, dtype: np.dtype) -> np.ndarray:
@@ -169,20 +179,20 @@ class LearnedVehicleModel:
         ``running_cost(x_{t+1}, a_t, t)`` (plus ``terminal_cost(x_T)``), the function of
         stepping :meth:`step` T times (equal to float rounding), in fewer and cheaper ops.
 
-        - Everything is held feature-major, ``(features, K)``, so that each network layer is
-          one ``mm`` of its transposed weights with a contiguous ``(in, K)`` block and every
-          per-sample quantity (a pose coordinate, a velocity) is one contiguous row: the
-          sample-major ``(K, features)`` layout is 1.5x slower in the ``mm`` of these narrow
-          layers and makes every element-wise op strided.
-        - The state-action pairs of all K samples live in one ``(T + h - 1, 6 [+ 1], K)``
+        - The state-action pairs of all K samples live in one ``(K, T + h - 1, 6 [+ 1])``
           buffer that holds the history, the sampled actions and, step by step, the predicted
           velocities (and, friction-aware, the friction along each path), each pair followed
-          by a row of ones. The network's input at step t is rows t..t+h-1 of it, a contiguous
-          view: nothing is concatenated, shifted or copied per step.
-        - The biases ride in the weights (:func:`augment_layers`) against those ones and a ones
-          row kept in every hidden buffer, so each layer is one ``mm`` written straight into
-          its reused buffer: ``addmm`` would first copy the bias over the whole output, which
-          costs as much as the product for layers this narrow.
+          by a 1. The network's input at step t is columns t..t+h-1 of it, a ``(K, h (6 [+
+          1]))`` view: nothing is concatenated, shifted or copied per step.
+        - The biases ride in the weights (:func:`augment_layers`) against those ones, and each
+          hidden layer has one more output, a constant 1 for the next layer's bias, so every
+          layer is one matrix product with the ReLU fused in (:data:`_LINEAR_ONEDNN`: oneDNN's
+          ``linear`` on the CPU in float32, whose AVX-512 kernels run these narrow layers
+          1.6-1.9x faster than the ``mm`` of the BLAS, to the same bits). The hidden layers
+          run sample-major, ``(K, width)``, but the last one writes its output
+          feature-major, ``(width, K)`` (the product with the roles of weights and input
+          swapped), so that the output layer's ``mm`` and everything after it see each
+          per-sample quantity (a pose coordinate, a velocity) as one contiguous row.
         - On the CPU the samples are split into as many blocks as torch has threads (none under
           :data:`~smppi_gym.parallel.MIN_BLOCK_SAMPLES`), rolled out at once on that many
           threads with one torch thread each (:func:`~smppi_gym.parallel.map_blocks`: these
@@ -226,46 +236,42 @@ class LearnedVehicleModel:
         k, horizon = actions.shape[0], actions.shape[1]
         h, nx, like = self.history, self.net.state_dim, actions
         rows = self.pair + self.friction + 1
-        pairs = self._buffer(buffers, "pairs", (horizon + h - 1, rows, k), like, ones_row=True)
+        pairs = self._buffer(buffers, "pairs", (k, horizon + h - 1, rows), like, ones_column=True)
         frame = self._buffer(buffers, "frame", (POSE_DIM + nx, k), like)
-        hidden = [
-            self._buffer(buffers, f"hidden{i}", (w.shape[0] + 1, k), like, ones_row=True)
-            for i, w in enumerate(self.augmented_layers_t[:-1])
-        ]
         delta = self._buffer(buffers, "delta", (nx, k), like)
         state = state.to(like.dtype)
-        past = state[POSE_DIM + nx :][: self.history_size].view(h - 1, self.pair, 1)
-        pairs[: h - 1, : self.pair] = past
+        past = state[POSE_DIM + nx :][: self.history_size].view(h - 1, self.pair)
+        pairs[:, : h - 1, : self.pair] = past
         distance = self._buffer(buffers, "distance", (k * self.friction,), like)
         np_dtype = np.dtype(str(like.dtype).removeprefix("torch."))
         friction = np.empty(0, dtype=np_dtype)
         if self.friction:
-            # The first layer weighs only the newest row's friction; zero, not unwritten memory
-            # (0 * NaN is NaN), in the history rows.
-            pairs[: h - 1, self.pair] = 0.0
+            # The first layer weighs only the newest pair's friction; zero, not unwritten memory
+            # (0 * NaN is NaN), in the history's.
+            pairs[:, : h - 1, self.pair] = 0.0
             distance.fill_(float(state[-1]))
             friction = self._friction_terms(state, np_dtype)
             scalar = np_dtype.type
             mu_0 = _friction_at(scalar(float(state[-1])), friction, scalar(0))
-            pairs[h - 1, self.pair] = float(mu_0)
-        pairs[h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx, None]
-        pairs[h - 1 :, nx : self.pair] = actions.permute(1, 2, 0)
+            pairs[:, h - 1, self.pair] = float(mu_0)
+        pairs[:, h - 1, :nx] = state[POSE_DIM : POSE_DIM + nx]
+        pairs[:, h - 1 :, nx : self.pair] = actions
         frame.copy_(state[: POSE_DIM + nx, None].expand(-1, k))
-        outputs = [buf[:-1] for buf in hidden] + [delta]
         advance = self._advance(frame, delta, pairs, distance, friction)
+        linear, linear_swapped = self._linear
+        *sample_major, last_hidden = self.hidden_layers
         total: torch.Tensor | None = None
         for t in range(horizon):
-            z = pairs[t : t + h].view(h * rows, k)
-            for i, (weight, out) in enumerate(zip(self.augmented_layers_t, outputs, strict=True)):
-                torch.mm(weight, z, out=out)
-                if i < len(hidden):
-                    z = hidden[i].clamp_min_(0.0)  # relu keeps the ones row
+            z = pairs[:, t : t + h].view(k, h * rows)
+            for weight in sample_major:
+                z = linear(z, weight)
+            torch.mm(self.output_layer, linear_swapped(last_hidden, z), out=delta)
             advance(t + h if t + 1 < horizon else None)
             cost = running_cost(frame.T, actions[:, t], t)
             total = cost.clone() if total is None else total.add_(cost)
         assert total is not None  # T >= 1
         if terminal_cost is not None:
-            history = pairs[horizon : horizon + h - 1, : self.pair].permute(2, 0, 1)
+            history = pairs[:, horizon : horizon + h - 1, : self.pair]
             parts = [frame.T, history.reshape(k, -1)]
             if self.friction:
                 parts += [state[-FRICTION_STATE:-1].expand(k, -1), distance[:, None]]
@@ -284,9 +290,9 @@ class LearnedVehicleModel:
         """One rollout step after the network, as ``advance(row)``: the midpoint rule of
         :meth:`step` on the ``(6, K)`` frame in place, given the predicted change ``delta``
         ``(3, K)``; then, unless ``row`` is None (the last step), the new velocities into
-        ``pairs[row]``. Friction-aware (``friction``: :meth:`_friction_terms`, else empty):
+        ``pairs[:, row]``. Friction-aware (``friction``: :meth:`_friction_terms`, else empty):
         ``distance`` ``(K,)`` advances by the step's v_x dt and the friction there goes into
-        ``pairs[row]`` too.
+        ``pairs[:, row]`` too.
 
         On the CPU (``compiled=None``) one compiled pass over K (:func:`_advance_into`);
         else term by term in tensor ops into reused rows (some twenty-five passes over K)."""
@@ -296,10 +302,11 @@ class LearnedVehicleModel:
             distance_np = distance.numpy()
             # In the frame's dtype, as the tensor ops take their scalars.
             factors = np.array([0.5, dt, 0.5 * dt, 0.0], dtype=frame_np.dtype)
-            no_row = pairs_np[0, :0]
+            # Pair columns as (rows, K) views, as the frame is laid out.
+            no_row = pairs_np[:, 0, :0].T
 
             def advance_compiled(row: int | None) -> None:
-                next_row = no_row if row is None else pairs_np[row]
+                next_row = no_row if row is None else pairs_np[:, row].T
                 _advance_into(frame_np, delta_np, factors, next_row, distance_np, friction)
 
             return advance_compiled
@@ -324,9 +331,9 @@ class LearnedVehicleModel:
             vel.add_(delta)
             if row is None:
                 return
-            pairs[row, :nx] = vel
+            pairs[:, row, :nx] = vel.T
             if self.friction:  # the friction at the distance travelled, for the next step
-                mu = pairs[row, pair].fill_(float(friction[0]))
+                mu = pairs[:, row, pair].fill_(float(friction[0]))
                 for point, width, slope in terms:
                     mu.add_(torch.sub(distance, point, out=tmp).clamp_(0.0, width), alpha=slope)
 
@@ -382,9 +389,9 @@ def _advance_into(
     distance: np.ndarray,
     friction: np.ndarray,
 ) -> None:
-    """:meth:`LearnedVehicleModel._advance` for every sample: ``next_row`` is ``pairs[row]``
-    ``(rows, K)``, or has no rows at the last step; ``distance`` and ``friction`` are empty for
-    a friction-blind model.
+    """:meth:`LearnedVehicleModel._advance` for every sample: ``next_row`` is ``pairs[:, row]``
+    as a ``(rows, K)`` view, or has no rows at the last step; ``distance`` and ``friction`` are
+    empty for a friction-blind model.
 
     Three passes over the samples, not one: the pose step alone in its loop runs 3.6x faster
     than with the distance and the next row's writes in the same loop (K = 10000: 6.3 against
@@ -431,3 +438,47 @@ def augment_layers(
     augmented = [torch.cat(rows, dim=0)]
     augmented += [torch.cat((w, b[None]), dim=0) for w, b in layers[1:]]
     return [w.contiguous() for w in augmented]
+
+
+def _unit_row(size: int, index: int, like: torch.Tensor) -> torch.Tensor:
+    """A ``(1, size)`` row of zeros with a 1 at ``index``: the weights of an output that
+    repeats the input's entry ``index`` (a 1, so the ReLU keeps it)."""
+    row = like.new_zeros(1, size)
+    row[0, index] = 1.0
+    return row
+
+
+Linear = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def _mm_relu(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    return torch.mm(x, weight.T).clamp_min_(0.0)
+
+
+def _mm_relu_swapped(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return torch.mm(weight, x.T).clamp_min_(0.0)
+
+
+def _onednn_relu(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    return torch.ops.mkldnn._linear_pointwise(x, weight, None, "relu", [], "")
+
+
+def _onednn_relu_swapped(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return torch.ops.mkldnn._linear_pointwise(weight, x, None, "relu", [], "")
+
+
+_LINEAR_MM: tuple[Linear, Linear] = (_mm_relu, _mm_relu_swapped)
+"""A hidden layer as ``relu(x W')`` ``(K, out)`` from sample-major ``x`` ``(K, in)`` and
+weights ``W`` ``(out, in)``, and as ``relu(W x')`` ``(out, K)``: torch's ``mm`` (any device)."""
+
+_LINEAR_ONEDNN: tuple[Linear, Linear] = (_onednn_relu, _onednn_relu_swapped)
+""":data:`_LINEAR_MM` through oneDNN's ``linear`` with the ReLU fused (the op torch's inductor
+emits for a CPU linear layer), for float32 on the CPU. Measured against the ``mm`` on the
+kart net's layers (5000 samples, one thread, AMD Zen 5): the 44 x 23 layer 131 -> 80 us, the
+66 x 45 one 372 -> 192 us (swapped), with the same results bit for bit: both accumulate each
+output as one chain of fused multiply-adds in input order."""
+
+
+def _has_onednn() -> bool:
+    """Whether this torch has the oneDNN ``linear`` op (every x86 and ARM build on PyPI)."""
+    return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")

@@ -187,9 +187,10 @@ def _learned_parts(request: MPCRequest, params: Any, cost: Any, net: Any) -> MPC
         return learned.rollout(state, actions, cost)
 
     task = KartHistoryTask(learned.history, dt=params.control_dt, friction=learned.friction)
-    # The fused rollout keeps a (T + h - 1, pair + friction + 1, K) buffer and, per sample, one
-    # row per hidden unit of the net (plus the default's allowance for the cost's terms).
-    hidden = sum(w.shape[0] + 1 for w in learned.augmented_layers_t[:-1])
+    # The fused rollout keeps a (K, T + h - 1, pair + friction + 1) buffer and, per sample, one
+    # entry per hidden unit of the net and its 1 (plus the default's allowance for the cost's
+    # terms).
+    hidden = sum(w.shape[0] for w in learned.hidden_layers)
     memory = RolloutMemory(
         per_step=learned.pair + learned.friction + 1,
         per_sample=RolloutMemory.per_sample + hidden,
