@@ -94,6 +94,25 @@ def one_torch_thread() -> Iterator[None]:
         _held_threads = None
 
 
+def spare_threads() -> int:
+    """Threads an act holds but leaves idle outside its blocked rollouts: inside
+    :func:`one_torch_thread`, all but the one its torch ops then run on; 0 elsewhere (torch's
+    own threads serve the act's ops there)."""
+    return 0 if _held_threads is None else _held_threads - 1
+
+
+def run_aside(fn: Callable[[], _T]) -> Future[_T]:
+    """``fn()`` started on a pool thread, with the caller's grad and inference mode, for work
+    that overlaps the caller's own; the caller waits for its result before it returns."""
+    grad, inference = torch.is_grad_enabled(), torch.is_inference_mode_enabled()
+
+    def run() -> _T:
+        with torch.inference_mode(inference), torch.set_grad_enabled(grad):
+            return fn()
+
+    return _executor(1).submit(run)
+
+
 def blocks_for(samples: int, device: torch.device) -> int:
     """How many sample blocks a fused rollout over ``samples`` samples runs on ``device``: on
     the CPU, as many as torch's threads (those it had outside :func:`one_torch_thread`) but no

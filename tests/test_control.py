@@ -616,3 +616,103 @@ def test_smppi_explores_with_the_larger_zero_mean_share_for_the_first_steps_only
     plain.reset(7)
     unexplored.reset(7)
     assert all(torch.equal(plain.command(x), unexplored.command(x)) for x in states)
+
+
+# --- the noise, drawn ahead -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shape", [(1000, 40, 2), (301, 15, 1), (3, 2, 1)])
+def test_the_chunked_draw_is_one_draw_of_the_generator(shape, dtype):
+    """GaussianNoise fills its buffer chunk by chunk; the numbers are those of one ``randn`` of
+    the whole shape from the same generator, scaled by each action's std, and the generator
+    ends where that draw leaves it (sizes that are and are not multiples of 16 m)."""
+    from smppi_gym.control.noise import GaussianNoise
+
+    m = shape[2]
+    sigma = np.diag([0.3, 2.0] if m == 2 else [0.7])
+    generator = torch.Generator().manual_seed(5)
+    noise = GaussianNoise(shape, sigma, generator, torch.device("cpu"), dtype)
+    assert len(noise._edges) > 2 or shape == (3, 2, 1)
+    reference = torch.Generator().manual_seed(5)
+    for _ in range(2):
+        expected = torch.randn(shape, generator=reference, dtype=dtype)
+        for i, std in enumerate(np.sqrt(np.diag(sigma)).tolist()):
+            expected[..., i] *= torch.tensor(std, dtype=dtype).item()
+        assert torch.equal(noise.take(), expected)
+        noise.finish()
+        assert torch.equal(generator.get_state(), reference.get_state())
+
+
+def _twins(factory):
+    """A controller drawing its noise ahead and one drawing it in each command."""
+    ahead, inline = factory(num_samples=2000), factory(num_samples=2000)
+    inline.noise.draw_ahead = False
+    return ahead, inline
+
+
+@pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])
+def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory):
+    """Inside one_torch_thread with 2 threads a command draws the next one's noise on the
+    spare thread; the commands are those of drawing it in each command, bit for bit, also when
+    the generator is reseeded or drawn from between commands (the draw ahead is then dropped)
+    and across reset(seed). Outside one_torch_thread nothing is drawn ahead."""
+    from smppi_gym.parallel import one_torch_thread
+
+    ahead, inline = _twins(factory)
+    x = torch.tensor([np.pi, 0.0])
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        with one_torch_thread():
+            for step in range(8):
+                if step == 3:
+                    for c in (ahead, inline):
+                        c.generator.manual_seed(11)
+                if step == 5:
+                    for c in (ahead, inline):
+                        torch.rand(3, generator=c.generator)
+                if step == 6:
+                    for c in (ahead, inline):
+                        c.reset(seed=4)
+                spare = ahead.noise._buffers[1]
+                a = ahead.command(x)
+                assert torch.equal(a, inline.command(x))
+                # The draw ahead was taken (its buffer is the command's), or dropped.
+                assert (ahead.noise._buffers[0] is spare) == (step not in (0, 3, 5, 6))
+                assert ahead.noise._drawn is not None
+                assert inline.noise._drawn is None
+                x = TASK.dynamics(x[None], a[None])[0]
+    finally:
+        torch.set_num_threads(threads)
+    fresh, _ = _twins(factory)
+    fresh.command(x)
+    assert fresh.noise._drawn is None
+
+
+def test_a_failing_rollout_leaves_no_draw_running_and_the_stream_intact():
+    """A rollout that raises: the command's draw ahead is completed before the error leaves
+    it, so the next command's numbers are the ones it would have drawn anyway."""
+    from smppi_gym.parallel import one_torch_thread
+
+    ahead, inline = _twins(pendulum_smppi)
+    x = torch.tensor([np.pi, 0.0])
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        with one_torch_thread():
+            for c in (ahead, inline):
+                c.command(x)
+                rollout = c._rollout
+
+                def failing(state, actions):
+                    raise RuntimeError("model diverged")
+
+                c._rollout = failing
+                with pytest.raises(RuntimeError, match="model diverged"):
+                    c.command(x)
+                c._rollout = rollout
+            assert ahead.noise._pending is None and ahead.noise._drawn is not None
+            assert torch.equal(ahead.command(x), inline.command(x))
+    finally:
+        torch.set_num_threads(threads)

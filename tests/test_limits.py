@@ -71,14 +71,14 @@ def test_the_limit_is_overridable_and_checked(monkeypatch):
 def test_the_estimate_counts_buffers_dtype_and_the_models_share():
     k, t = 1000, 10
     plain = act_memory_bytes(MPPIConfig(num_samples=k, horizon=t), 2)
-    assert plain == 4 * k * (t * 2 * 2 + RolloutMemory.per_sample)
+    assert plain == 4 * k * (t * 3 * 2 + RolloutMemory.per_sample)  # noise x 2, eps
     smoothed = act_memory_bytes(MPPIConfig(num_samples=k, horizon=t, action_diff_weight=1.0), 2)
     assert smoothed - plain == 4 * k * t * 2
     assert act_memory_bytes(MPPIConfig(num_samples=k, horizon=t), 2, torch.float64) == 2 * plain
     fused = act_memory_bytes(
         MPPIConfig(num_samples=k, horizon=t), 2, rollout=RolloutMemory(per_step=6, per_sample=0)
     )
-    assert fused == 4 * k * t * (2 * 2 + 6)
+    assert fused == 4 * k * t * (3 * 2 + 6)
 
 
 def test_the_learned_kart_model_declares_its_rollout_buffer():

@@ -54,6 +54,7 @@ from smppi_gym.control.config import (
     _as_vector,
 )
 from smppi_gym.control.memory import RolloutMemory, check_act_memory
+from smppi_gym.control.noise import GaussianNoise
 from smppi_gym.control.update_laws import make_update_law
 
 
@@ -156,19 +157,9 @@ class _Sampler:
         sigma = _as_matrix("noise_sigma", cfg.noise_sigma, m)
         self._tensor = lambda a: torch.as_tensor(np.asarray(a), device=self.device, dtype=dtype)
         self.sigma_inv = self._tensor(np.linalg.inv(sigma))
-        self.noise_chol_t = self._tensor(np.linalg.cholesky(sigma).T)
-        # A diagonal Sigma scales each action's noise by its std: one multiply, no matmul.
-        is_diagonal = np.count_nonzero(sigma - np.diag(np.diag(sigma))) == 0
-        self.noise_std = self._tensor(np.sqrt(np.diag(sigma))) if is_diagonal else None
-        # ... with Python floats, per action or all at once when they share one: a (K, T, m)
-        # tensor times an (m,) one runs 1.7x (per action) to 7x (shared) slower on the CPU for
-        # the same float32 products (0.89 ms against 0.53 for K = 10000, T = 40, m = 2).
-        stds = [] if self.noise_std is None else self.noise_std.tolist()
-        shared = len(set(stds)) == 1
-        self._noise_scales = [(None, stds[0])] if shared else list(enumerate(stds))
-        # Per-call (K, T, m) buffers, reused so that no large temporary is allocated (and
-        # page-faulted) on every command; nothing that outlives a call refers to them.
-        self._noise = torch.empty((self.K, self.T, self.m), device=self.device, dtype=dtype)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.seed)
+        self.noise = GaussianNoise((self.K, self.T, m), sigma, self.generator, self.device, dtype)
         self.action_low = self._tensor(_as_vector("action_low", cfg.action_low, m))
         self.action_high = self._tensor(_as_vector("action_high", cfg.action_high, m))
         self.action_box = Box(self.action_low, self.action_high)
@@ -176,8 +167,6 @@ class _Sampler:
         self.gamma = float(gamma)
         # The zero-mean samples are the last ones, so the shapes stay static.
         self.num_zero_mean = round(cfg.zero_mean_fraction * self.K)
-        self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(cfg.seed)
         self.diagnostics: Diagnostics | None = None
         self.last_action: torch.Tensor | None = None
         self._callables_checked = False
@@ -223,31 +212,29 @@ class _Sampler:
             _check_shape("rollout", self._rollout(x0, plan), (k,))
         self._callables_checked = True
 
-    def _sample_noise(self) -> torch.Tensor:
-        """``(K, T, m)`` Gaussian noise with covariance Sigma from the controller's generator.
-
-        Returned in the controller's reused buffer: valid until the next call.
-        """
-        z = torch.randn((self.K, self.T, self.m), generator=self.generator, out=self._noise)
-        if self.noise_std is None:
-            return z.copy_(z @ self.noise_chol_t)
-        for i, std in self._noise_scales:
-            (z if i is None else z.select(-1, i)).mul_(std)
-        return z
-
     def _sample(
         self, mean: torch.Tensor, centre: torch.Tensor, box: Box, num_zero_mean: int | None = None
     ) -> torch.Tensor:
         """Samples ``(K, T, m)`` around ``mean`` ``(T, m)`` (the last ``num_zero_mean``, by
         default the config's share, around ``centre`` ``(m,)``), clamped to ``box``, in the
-        reused buffer (valid until the next call)."""
-        samples = self._sample_noise()
+        noise buffer (valid until the next call)."""
+        samples = self.noise.take()
         zero_mean = self.num_zero_mean if num_zero_mean is None else num_zero_mean
         split = self.K - zero_mean
         samples[:split].add_(mean)
         if zero_mean:
             samples[split:].add_(centre)
         return box.clamp_(samples)
+
+    def _noisy_rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The rollout's state cost ``(K,)``, with the draw of the next command's noise paused
+        for it: the rollout wants every core (see :class:`~smppi_gym.control.noise.GaussianNoise`).
+        """
+        self.noise.pause()
+        try:
+            return self._rollout(state, actions)
+        finally:
+            self.noise.resume()
 
     def _rollout_eager(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = state.expand(actions.shape[0], -1)
@@ -377,7 +364,8 @@ class MPPI(_Sampler):
         )
         self.action_diff_weight = self._weight_matrix(cfg.action_diff_weight, "action_diff_weight")
         self.update_law = make_update_law(cfg, self.T, self.device, dtype)
-        self._eps = torch.empty_like(self._noise)  # the clamped noise g(V) - U, per call
+        # The clamped noise g(V) - U, per call, in a reused buffer.
+        self._eps = torch.empty((self.K, self.T, self.m), device=self.device, dtype=dtype)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -397,20 +385,23 @@ class MPPI(_Sampler):
         """
         x0 = self._validate_state(state)
         self._check_callables(x0, self.U[0])
-        samples = self._sample(self.U, self.prior_mean, self.action_box)
-        eps = torch.sub(samples, self.U, out=self._eps)
-        costs = (
-            self._rollout(x0, samples)
-            + self._control_cost(self.U - self.prior_mean, eps)
-            + self._smoothness_cost(
-                samples, self.action_diff_weight, self.config.include_last_action
+        try:
+            samples = self._sample(self.U, self.prior_mean, self.action_box)
+            eps = torch.sub(samples, self.U, out=self._eps)
+            costs = (
+                self._noisy_rollout(x0, samples)
+                + self._control_cost(self.U - self.prior_mean, eps)
+                + self._smoothness_cost(
+                    samples, self.action_diff_weight, self.config.include_last_action
+                )
             )
-        )
-        weights, all_nonfinite = self._weights(costs)
-        weighted = torch.einsum("k,ktm->tm", weights, eps)
-        if not all_nonfinite:
-            new_u = self.update_law(self.U, weighted, self.applied_history)
-            self.U = torch.clamp(new_u, self.action_low, self.action_high)
+            weights, all_nonfinite = self._weights(costs)
+            weighted = torch.einsum("k,ktm->tm", weights, eps)
+            if not all_nonfinite:
+                new_u = self.update_law(self.U, weighted, self.applied_history)
+                self.U = torch.clamp(new_u, self.action_low, self.action_high)
+        finally:
+            self.noise.finish()
         action = self.U[0].clone()
         nominal = self.U.clone()
         if shift:
@@ -477,7 +468,7 @@ class SMPPI(_Sampler):
         )
         self.derivative_box = Box(self.derivative_low, self.derivative_high)
         self.integration = make_integration(
-            cfg.integration, self.dt, self.action_box, (self.K, self.T, self.m), self._noise
+            cfg.integration, self.dt, self.action_box, (self.K, self.T, self.m), self.action_low
         )
         self.zero_derivative = torch.zeros(self.m, device=self.device, dtype=dtype)
         init = 0.0 if cfg.initial_action is None else cfg.initial_action
@@ -509,18 +500,21 @@ class SMPPI(_Sampler):
         start = self.initial_action if self.last_action is None else self.last_action
         exploring = self.commands_applied < self.config.explore_steps
         zero_mean = self.num_zero_mean_explore if exploring else None
-        derivs = self._sample(self.U, self.zero_derivative, self.derivative_box, zero_mean)
-        actions, eps = self.integration.samples(derivs, self.U, self.A, start)
-        costs = (
-            self._rollout(x0, actions)
-            + self._control_cost(self.U, eps)
-            + self._smoothness_cost(actions, self.omega, self.config.include_last_action)
-        )
-        weights, all_nonfinite = self._weights(costs)
-        weighted = torch.einsum("k,ktm->tm", weights, eps)
-        if not all_nonfinite:
-            new_u = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
-            self.U, self.A = self.integration.plan(new_u, self.A, start)
+        try:
+            derivs = self._sample(self.U, self.zero_derivative, self.derivative_box, zero_mean)
+            actions, eps = self.integration.samples(derivs, self.U, self.A, start)
+            costs = (
+                self._noisy_rollout(x0, actions)
+                + self._control_cost(self.U, eps)
+                + self._smoothness_cost(actions, self.omega, self.config.include_last_action)
+            )
+            weights, all_nonfinite = self._weights(costs)
+            weighted = torch.einsum("k,ktm->tm", weights, eps)
+            if not all_nonfinite:
+                new_u = torch.clamp(self.U + weighted, self.derivative_low, self.derivative_high)
+                self.U, self.A = self.integration.plan(new_u, self.A, start)
+        finally:
+            self.noise.finish()
         action = self.A[0].clone()
         nominal_u, nominal_a = self.U.clone(), self.A.clone()
         if shift:

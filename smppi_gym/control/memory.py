@@ -44,14 +44,15 @@ def act_memory_bytes(
     rollout: RolloutMemory = RolloutMemory(),
 ) -> int:
     """The estimated peak bytes one ``command`` allocates: K samples times T steps of the
-    controller's ``(K, T, m)`` buffers (MPPI: the samples and their clamped noise; SMPPI: the
-    derivative samples, the integrated actions and the realised noise; one more for the
-    difference in an action-difference cost, ``action_diff_weight`` or ``omega``) and of the
+    controller's ``(K, T, m)`` buffers (the next command's noise, drawn ahead; MPPI: the samples
+    and their clamped noise; SMPPI: the derivative samples, the integrated actions and the
+    realised noise; one more for the difference in an action-difference cost,
+    ``action_diff_weight`` or ``omega``) and of the
     rollout's ``per_step`` floats, plus its ``per_sample`` floats, at ``dtype``'s size."""
     if isinstance(config, MPPIConfig):
-        buffers, field, smoothing = 2, "action_diff_weight", config.action_diff_weight
+        buffers, field, smoothing = 3, "action_diff_weight", config.action_diff_weight
     else:
-        buffers, field, smoothing = 3, "omega", config.omega
+        buffers, field, smoothing = 4, "omega", config.omega
     buffers += bool(np.any(_float_array(field, smoothing)))  # the error names the config field
     k, t = config.num_samples, config.horizon
     floats = k * (t * (buffers * action_dim + rollout.per_step) + rollout.per_sample)
