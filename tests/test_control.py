@@ -644,6 +644,29 @@ def test_the_chunked_draw_is_one_draw_of_the_generator(shape, dtype):
         assert torch.equal(generator.get_state(), reference.get_state())
 
 
+@pytest.mark.parametrize("sigma", [[[0.3, 0.0], [0.0, 2.0]], [[0.3, 0.2], [0.2, 2.0]]])
+def test_a_draw_chunk_by_chunk_fills_what_one_draw_fills(sigma):
+    """The draw ahead fills its buffer one chunk at a time, a draw in the command in one go:
+    the same numbers and generator state, for a diagonal and a full Sigma."""
+    from smppi_gym.control.noise import GaussianNoise
+
+    shape = (777, 40, 2)
+    noise = GaussianNoise(
+        shape, np.array(sigma), torch.Generator(), torch.device("cpu"), torch.float32
+    )
+    chunks = len(noise._edges) - 1
+    assert chunks > 8
+    by_chunk, at_once = torch.empty(shape), torch.empty(shape)
+    first, second = torch.Generator().manual_seed(2), torch.Generator().manual_seed(2)
+    for i in range(chunks):
+        noise._draw(by_chunk, i, i + 1, first)
+    noise._draw(at_once, 0, chunks, second)
+    assert torch.equal(by_chunk, at_once)
+    assert torch.equal(first.get_state(), second.get_state())
+    covariance = torch.cov(at_once.reshape(-1, 2).T.double())
+    np.testing.assert_allclose(covariance.numpy(), sigma, atol=0.03)
+
+
 def _twins(factory):
     """A controller drawing its noise ahead and one drawing it in each command."""
     ahead, inline = factory(num_samples=2000), factory(num_samples=2000)

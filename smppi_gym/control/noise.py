@@ -85,8 +85,7 @@ class GaussianNoise:
             self.generator.set_state(drawn[1])
             self._buffers.reverse()
         else:
-            for i in range(len(self._edges) - 1):
-                self._draw_chunk(self._buffers[0], i, self.generator)
+            self._draw(self._buffers[0], 0, len(self._edges) - 1, self.generator)
         if self.draw_ahead and self.device.type == "cpu" and spare_threads() > 0:
             self._start = self.generator.get_state()
             self._ahead.set_state(self._start)
@@ -122,14 +121,16 @@ class GaussianNoise:
 
     def _draw_ahead(self) -> None:
         while self._next_chunk < len(self._edges) - 1 and not self._stop.is_set():
-            self._draw_chunk(self._buffers[1], self._next_chunk, self._ahead)
+            self._draw(self._buffers[1], self._next_chunk, self._next_chunk + 1, self._ahead)
             self._next_chunk += 1
 
-    def _draw_chunk(self, buffer: torch.Tensor, i: int, generator: torch.Generator) -> None:
-        """Chunk ``i`` of ``buffer``'s flat values: standard normals from ``generator``, then
-        scaled by Sigma's factor (rows of m values)."""
+    def _draw(
+        self, buffer: torch.Tensor, first: int, stop: int, generator: torch.Generator
+    ) -> None:
+        """Chunks ``first`` to ``stop - 1`` of ``buffer``'s flat values, in one fill: standard
+        normals from ``generator``, then scaled by Sigma's factor (rows of m values)."""
         m = self.shape[2]
-        z = buffer.view(-1)[self._edges[i] : self._edges[i + 1]].normal_(generator=generator)
+        z = buffer.view(-1)[self._edges[first] : self._edges[stop]].normal_(generator=generator)
         rows = z.view(-1, m)
         if self._scales is None:
             rows.copy_(rows @ self.chol_t)
