@@ -242,8 +242,9 @@ def test_friction_aware_presets_plan_from_the_friction_ahead(name):
 
 
 def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(monkeypatch):
-    """The learned kart agent (a blocked fused rollout) runs each command with torch on one
-    thread and its rollout in as many blocks as torch's threads: the same actions as without,
+    """The learned kart agent (a blocked fused rollout) runs each act (planning state and
+    command) with torch on one thread and its rollout in as many blocks as torch's threads: the
+    same actions as without,
     torch's count restored after every act; the oracle twin's agent keeps torch's threads."""
     import smppi_gym.parallel as parallel
 
@@ -261,6 +262,13 @@ def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(m
         return rollout(state, actions)
 
     held.controller._rollout = spy
+    state_from, task_threads = held.task.state_from, []
+
+    def spy_task(obs, info=None):
+        task_threads.append(torch.get_num_threads())
+        return state_from(obs, info)
+
+    held.task.state_from = spy_task
     env = gym.make(KART_ID, **ENV_KWARGS)
     obs, info = env.reset(seed=0)
     held.reset(seed=3)
@@ -277,3 +285,4 @@ def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(m
         torch.set_num_threads(threads)
     env.close()
     assert set(seen) == {(1, 2)} and len(seen) >= 3  # the first command checks shapes too
+    assert task_threads == [1, 1, 1]  # the planning state too (an estimator's torch ops)

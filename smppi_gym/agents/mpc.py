@@ -47,8 +47,8 @@ class MPCAgent:
     action to the current state, so the model learns from the first step on. An env reset
     within the episode (``info["off_track"]``, the kart put back at the start) resets the plan
     and the task's history. ``one_torch_thread``: the controller's rollout splits its samples
-    over torch's threads itself, so each command runs under
-    :func:`~smppi_gym.parallel.one_torch_thread`. ``interface``: the env the agent acts in,
+    over torch's threads itself, so each act (the task's planning state and the command) runs
+    under :func:`~smppi_gym.parallel.one_torch_thread`. ``interface``: the env the agent acts in,
     named when an observation does not fit the task.
     """
 
@@ -97,11 +97,13 @@ class MPCAgent:
             self.controller.reset(None)
             self.task.reset()
             self._prev = None
-        state = self.task.state_from(arr, info)
-        if self.learner is not None and self._prev is not None:
-            self.learner.add(self._prev[0], self._prev[1], state)
-        dtype = self.controller.dtype
+        # The task too: an estimated-friction task's model pass is a few small torch ops, which
+        # on torch's threads leave them spinning into the rollout (5 ms more per kart act).
         with one_torch_thread() if self.one_torch_thread else nullcontext():
+            state = self.task.state_from(arr, info)
+            if self.learner is not None and self._prev is not None:
+                self.learner.add(self._prev[0], self._prev[1], state)
+            dtype = self.controller.dtype
             command = self.controller.command(torch.as_tensor(state, dtype=dtype))
         action = command.cpu().numpy().astype(np.float64)
         self.task.record(action)
