@@ -675,14 +675,18 @@ def _twins(factory):
 
 
 @pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])
-def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory):
+def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory, monkeypatch):
     """Inside one_torch_thread with 2 threads a command draws the next one's noise on the
     spare thread; the commands are those of drawing it in each command, bit for bit, also when
     the generator is reseeded or drawn from between commands (the draw ahead is then dropped)
-    and across reset(seed). Outside one_torch_thread nothing is drawn ahead."""
+    and across reset(seed). Outside one_torch_thread, or for a draw below the size that pays
+    for the handover, nothing is drawn ahead."""
+    from smppi_gym.control import noise
     from smppi_gym.parallel import one_torch_thread
 
+    monkeypatch.setattr(noise, "DRAW_AHEAD_MIN_VALUES", 0)
     ahead, inline = _twins(factory)
+    small, _ = _twins(factory)
     x = torch.tensor([np.pi, 0.0])
     threads = torch.get_num_threads()
     try:
@@ -706,6 +710,9 @@ def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory):
                 assert ahead.noise._drawn is not None
                 assert inline.noise._drawn is None
                 x = TASK.dynamics(x[None], a[None])[0]
+            monkeypatch.setattr(noise, "DRAW_AHEAD_MIN_VALUES", 2000 * 15 + 1)  # K T m + 1
+            small.command(x)
+            assert small.noise._drawn is None
     finally:
         torch.set_num_threads(threads)
     fresh, _ = _twins(factory)
@@ -713,10 +720,13 @@ def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory):
     assert fresh.noise._drawn is None
 
 
-def test_a_failing_rollout_leaves_no_draw_running_and_the_stream_intact():
+def test_a_failing_rollout_leaves_no_draw_running_and_the_stream_intact(monkeypatch):
     """A rollout that raises: the command's draw ahead is completed before the error leaves
     it, so the next command's numbers are the ones it would have drawn anyway."""
+    from smppi_gym.control import noise
     from smppi_gym.parallel import one_torch_thread
+
+    monkeypatch.setattr(noise, "DRAW_AHEAD_MIN_VALUES", 0)
 
     ahead, inline = _twins(pendulum_smppi)
     x = torch.tensor([np.pi, 0.0])

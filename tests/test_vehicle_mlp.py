@@ -411,8 +411,8 @@ def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant):
     """On the CPU in float32 the hidden layers run through oneDNN's fused linear + ReLU (the
     last one with weights and input swapped, so its output is feature-major); every planning
     state the cost sees is bit for bit the one of the same layers through torch's ``mm``, on
-    the shipped nets, for a block whose size is a multiple of 8 and one that is not. float64
-    and other devices take the ``mm``."""
+    the shipped nets, for a block whose size is a multiple of 8 and one that is not. float64,
+    other devices and blocks under ONEDNN_MIN_SAMPLES take the ``mm``."""
     from smppi_gym.models import learned_vehicle
     from smppi_gym.models.vehicle_training import load_default_vehicle_model, load_vehicle_variant
 
@@ -432,7 +432,9 @@ def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant):
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
-        for k in (1000, 997):
+        sizes = (1000, 1003)
+        assert min(sizes) >= learned_vehicle.ONEDNN_MIN_SAMPLES
+        for k in sizes:
             actions = torch.as_tensor(
                 rng.normal(size=(k, 12, 2)) * [0.3, 2.0] + [0.0, 11.0], dtype=torch.float32
             )
@@ -452,6 +454,17 @@ def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant):
             onednn, mm = torch.stack(seen["onednn"]), torch.stack(seen["mm"])
             assert torch.isfinite(onednn).all() and onednn.abs().max() > 1.0
             assert torch.equal(onednn, mm)
+
+        def refuse(*args):
+            raise AssertionError("oneDNN called")
+
+        # A block below ONEDNN_MIN_SAMPLES takes the mm.
+        model._linear = (refuse, refuse)
+        small = learned_vehicle.ONEDNN_MIN_SAMPLES - 1
+        with torch.inference_mode():
+            model.rollout(state, actions[:small], lambda s, a, t: s[:, 0])
+            with pytest.raises(AssertionError, match="oneDNN called"):
+                model.rollout(state, actions[: small + 1], lambda s, a, t: s[:, 0])
     finally:
         torch.set_num_threads(threads)
 

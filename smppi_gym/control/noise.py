@@ -8,7 +8,7 @@ thread (:func:`~smppi_gym.parallel.spare_threads`) while the command runs its ow
 its sampling and integration before the rollout, its update after it. The draw is cut into
 chunks so that it can stop for the rollout, which needs both cores, and go on after it.
 
-The numbers are the generator's, in its order, whether drawn ahead or not: every draw runs
+The numbers are the generator's, in its order, whether drawn ahead or not: a draw ahead runs
 chunk by chunk, each chunk's length a multiple of 16 m (torch fills a contiguous tensor of
 standard normals 16 values at a time, from one uniform draw per value, so a chunked fill of such
 lengths is the whole fill bit for bit; a test holds it). The draw ahead runs on a copy of the
@@ -31,13 +31,19 @@ from smppi_gym.parallel import run_aside, spare_threads
 CHUNKS = 32
 """Chunks per draw: the rollout waits for at most one (about 0.1 ms at the kart's size)."""
 
+DRAW_AHEAD_MIN_VALUES = 400_000
+"""Draws of fewer values are made in the command: handing a draw to another thread and back
+costs some 0.4 ms a command, more than a draw of K = 2000, T = 40, m = 2 takes (kart acts 0.4-0.6
+ms slower with it at K = 1000 and 2000, as fast at K = 5000, 2 ms faster at 10000)."""
+
 
 class GaussianNoise:
     """``(K, T, m)`` samples of N(0, Sigma) from ``generator``, for one controller.
 
     Per command: :meth:`take` (the command's noise, valid until the next :meth:`take`), then
     :meth:`pause` before and :meth:`resume` after the rollout, and :meth:`finish` before the
-    command returns. ``draw_ahead = False`` draws each command's noise in its :meth:`take`.
+    command returns. ``draw_ahead = False`` draws each command's noise in its :meth:`take`, as
+    every draw of fewer than :data:`DRAW_AHEAD_MIN_VALUES` values is.
     """
 
     def __init__(
@@ -86,7 +92,13 @@ class GaussianNoise:
             self._buffers.reverse()
         else:
             self._draw(self._buffers[0], 0, len(self._edges) - 1, self.generator)
-        if self.draw_ahead and self.device.type == "cpu" and spare_threads() > 0:
+        size = self._edges[-1]
+        if (
+            self.draw_ahead
+            and size >= DRAW_AHEAD_MIN_VALUES
+            and self.device.type == "cpu"
+            and spare_threads() > 0
+        ):
             self._start = self.generator.get_state()
             self._ahead.set_state(self._start)
             self._drawing, self._next_chunk = True, 0

@@ -86,6 +86,7 @@ class LearnedVehicleModel:
             for w, one in zip(augmented[:-1], ones, strict=True)
         ]
         self.output_layer = augmented[-1].T.contiguous()  # (out, in + 1)
+        # The hidden layers' products for a block of ONEDNN_MIN_SAMPLES or more.
         self._linear = (
             _LINEAR_ONEDNN
             if torch.device(device).type == "cpu" and dtype == torch.float32 and _has_onednn()
@@ -258,7 +259,7 @@ class LearnedVehicleModel:
         pairs[:, h - 1 :, nx : self.pair] = actions
         frame.copy_(state[: POSE_DIM + nx, None].expand(-1, k))
         advance = self._advance(frame, delta, pairs, distance, friction)
-        linear, linear_swapped = self._linear
+        linear, linear_swapped = self._linear if k >= ONEDNN_MIN_SAMPLES else _LINEAR_MM
         *sample_major, last_hidden = self.hidden_layers
         total: torch.Tensor | None = None
         for t in range(horizon):
@@ -470,6 +471,12 @@ def _onednn_relu_swapped(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 _LINEAR_MM: tuple[Linear, Linear] = (_mm_relu, _mm_relu_swapped)
 """A hidden layer as ``relu(x W')`` ``(K, out)`` from sample-major ``x`` ``(K, in)`` and
 weights ``W`` ``(out, in)``, and as ``relu(W x')`` ``(out, K)``: torch's ``mm`` (any device)."""
+
+ONEDNN_MIN_SAMPLES = 1000
+"""Sample blocks this large or larger take :data:`_LINEAR_ONEDNN`; smaller ones the ``mm``,
+where oneDNN's cost per call (some 10 us more) outweighs its faster arithmetic: a 40-step kart
+rollout of 250 samples takes 2.8 ms through oneDNN against 2.1 through the ``mm``, of 1000
+samples 4.8 against 5.6 (one thread, AMD Zen 5). The two give the same bits."""
 
 _LINEAR_ONEDNN: tuple[Linear, Linear] = (_onednn_relu, _onednn_relu_swapped)
 """:data:`_LINEAR_MM` through oneDNN's ``linear`` with the ReLU fused (the op torch's inductor
