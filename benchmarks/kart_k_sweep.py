@@ -204,7 +204,8 @@ def figure(rows: list[dict[str, Any]], path: Path, friction: str = "true") -> No
 
     fig, (ax_resets, ax_smooth) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     groups = cells(rows)
-    for method, color in (("mppi", "tab:orange"), ("smppi", "tab:blue")):
+    # MPPI's labels above its points, SMPPI's below: both lines run along zero resets.
+    for method, color, offset in (("mppi", "tab:orange", (3, 4)), ("smppi", "tab:blue", (3, -11))):
         for horizon, style in ((40, "-o"), (20, "s")):
             keys = sorted(k for k in groups if k[0] == method and k[2] == horizon)
             if not keys:
@@ -217,10 +218,10 @@ def figure(rows: list[dict[str, Any]], path: Path, friction: str = "true") -> No
             ax_smooth.plot(act, smooth, style, color=color, label=label)
             for x, y_r, y_s, key in zip(act, resets, smooth, keys, strict=True):
                 ax_resets.annotate(
-                    f"{key[1]}", (x, y_r), textcoords="offset points", xytext=(3, 4), fontsize=7
+                    f"{key[1]}", (x, y_r), textcoords="offset points", xytext=offset, fontsize=7
                 )
                 ax_smooth.annotate(
-                    f"{key[1]}", (x, y_s), textcoords="offset points", xytext=(3, 4), fontsize=7
+                    f"{key[1]}", (x, y_s), textcoords="offset points", xytext=offset, fontsize=7
                 )
     seeds = len({r["seed"] for r in rows})
     for ax in (ax_resets, ax_smooth):

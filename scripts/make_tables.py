@@ -372,7 +372,9 @@ def _spread(values: Sequence[float], digits: int) -> str:
 
 BENCH_RUNS = RESULTS / "bench_kart_mpc_runs"
 BENCH_RUNS_MACHINE_C = RESULTS / "bench_kart_mpc_runs_machine_c"
-"""The same five runs on machine C (docs/performance.md)."""
+"""The same five runs on machine C (docs/performance.md), with the same code."""
+BENCH_RUNS_CURRENT = RESULTS / "bench_kart_mpc_runs_machine_c_onednn"
+"""The five runs of the current code (oneDNN layers, noise drawn ahead) on machine C."""
 
 
 def bench_kart_mpc_runs(folder: Path = BENCH_RUNS) -> str:
@@ -419,38 +421,50 @@ def bench_kart_mpc_tail(folder: Path = BENCH_RUNS) -> str:
 def _bench_kart_mpc_clause(folder: Path) -> str:
     """What the 2-thread and tail runs of ``folder`` say: median act ms per method, the range
     of act / floor, the worst p99, each against its target."""
-    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("2threads_run*.json"))]
     tails = [json.loads(p.read_text()) for p in sorted(folder.glob("tail_run*.json"))]
 
     def rows(docs: list[dict], method: str) -> list[dict]:
         return [r for d in docs for r in d["rows"] if r["method"] == method]
 
-    acts = {m: statistics.median(r["act_ms"] for r in rows(runs, m)) for m in ("mppi", "smppi")}
-    ratios = [r["ratio_paper_net"] for m in ("mppi", "smppi") for r in rows(runs, m)]
-    met = {m: sum(r["ratio_paper_net"] <= 1.5 for r in rows(runs, m)) for m in ("mppi", "smppi")}
-    p99 = {m: max(r["p99_ms"] for r in rows(tails, m)) for m in ("mppi", "smppi")}
-    floor_met = (
-        "missed in every run"
-        if not any(met.values())
-        else f"met in {met['mppi']} (MPPI) and {met['smppi']} (SMPPI) of {len(runs)} runs"
-    )
+    methods = ("mppi", "smppi")
+
+    def runs_of(threads: str) -> list[dict]:
+        return [json.loads(p.read_text()) for p in sorted(folder.glob(f"{threads}_run*.json"))]
+
+    def against_floor(runs: list[dict], target: float) -> tuple[str, str]:
+        ratios = [r["ratio_paper_net"] for m in methods for r in rows(runs, m)]
+        met = {m: sum(r["ratio_paper_net"] <= target for r in rows(runs, m)) for m in methods}
+        if not any(met.values()):
+            verdict = "missed in every run"
+        elif min(met.values()) == len(runs):
+            verdict = "met in every run"
+        else:
+            verdict = f"met in {met['mppi']} (MPPI) and {met['smppi']} (SMPPI) of {len(runs)} runs"
+        return f"{min(ratios):.2f}–{max(ratios):.2f}×", f"target {target}×: {verdict}"
+
+    runs = runs_of("2threads")
+    acts = {m: statistics.median(r["act_ms"] for r in rows(runs, m)) for m in methods}
+    p99 = {m: max(r["p99_ms"] for r in rows(tails, m)) for m in methods}
     tail_met = "met" if max(p99.values()) < 100 else "missed"
+    (two, two_target), (one, one_target) = (
+        against_floor(runs, 1.5),
+        against_floor(runs_of("1thread"), 1.4),
+    )
     return (
-        f"{acts['mppi']:.0f} ms (MPPI) and {acts['smppi']:.0f} ms (SMPPI), "
-        f"{min(ratios):.2f}–{max(ratios):.2f}× the floor of its network's arithmetic over "
-        f"{len(runs)} runs (target 1.5×: {floor_met}), the worst p99 of {len(tails)} runs of "
-        f"200 closed-loop acts {p99['mppi']:.0f} / {p99['smppi']:.0f} ms (target under the "
-        f"100 ms period: {tail_met})"
+        f"{acts['mppi']:.0f} ms (MPPI) and {acts['smppi']:.0f} ms (SMPPI); over {len(runs)} runs "
+        f"that is {two} the floor of its network's arithmetic ({two_target}), {one} on 1 "
+        f"thread ({one_target}), and the worst p99 of {len(tails)} runs of 200 closed-loop acts "
+        f"is {p99['mppi']:.0f} / {p99['smppi']:.0f} ms (target under the 100 ms period: "
+        f"{tail_met})"
     )
 
 
 def bench_kart_mpc_sentence() -> str:
-    """The README's sentence on the kart act against its floor and its tail, on machine A
-    (results/bench_kart_mpc_runs/) and machine C (..._machine_c/)."""
+    """The README's sentence on the kart act against its floor and its tail: the current code's
+    five runs on machine C (results/bench_kart_mpc_runs_machine_c_onednn/)."""
     return (
-        "At the paper's size (K = 10000, T = 40, the friction-aware model, 2 cores) a kart act "
-        f"takes, on machine A (Zen 3), {_bench_kart_mpc_clause(BENCH_RUNS)}; on machine C "
-        f"(Zen 5), {_bench_kart_mpc_clause(BENCH_RUNS_MACHINE_C)} "
+        "At the paper's size (K = 10000, T = 40, the friction-aware model, 2 cores of a Zen 5 "
+        f"AMD EPYC) a kart act takes {_bench_kart_mpc_clause(BENCH_RUNS_CURRENT)} "
         "([performance](docs/performance.md)).\n"
     )
 
@@ -495,6 +509,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "kart-appendix": kart_appendix,
     "kart-k-sweep": kart_k_sweep,
     "kart-k-sweep-estimated": lambda: kart_k_sweep("kart_k_sweep_estimated"),
+    "kart-k-sweep-machine-a": lambda: kart_k_sweep("kart_k_sweep_machine_a"),
     "compare-pendulum": compare_pendulum,
     "bench-mppi": bench_mppi,
     "bench-kart-mpc": bench_kart_mpc,
@@ -502,6 +517,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "bench-kart-mpc-tail": bench_kart_mpc_tail,
     "bench-kart-mpc-runs-machine-c": lambda: bench_kart_mpc_runs(BENCH_RUNS_MACHINE_C),
     "bench-kart-mpc-tail-machine-c": lambda: bench_kart_mpc_tail(BENCH_RUNS_MACHINE_C),
+    "bench-kart-mpc-runs-current": lambda: bench_kart_mpc_runs(BENCH_RUNS_CURRENT),
+    "bench-kart-mpc-tail-current": lambda: bench_kart_mpc_tail(BENCH_RUNS_CURRENT),
     "kart-performance": lambda: bench_kart_mpc_sentence() + kart_k_sweep_sentence(),
     "bench-kart-oracle": bench_kart_oracle,
     "kart-rain-estimated": lambda: kart_estimated("rain"),
