@@ -675,7 +675,9 @@ def _twins(factory):
 
 
 @pytest.mark.parametrize("factory", [pendulum_mppi, pendulum_smppi])
-def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory, monkeypatch):
+def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(
+    factory, monkeypatch, torch_threads
+):
     """Inside one_torch_thread with 2 threads a command draws the next one's noise on the
     spare thread; the commands are those of drawing it in each command, bit for bit, also when
     the generator is reseeded or drawn from between commands (the draw ahead is then dropped)
@@ -688,39 +690,35 @@ def test_noise_drawn_ahead_on_a_spare_thread_changes_no_command(factory, monkeyp
     ahead, inline = _twins(factory)
     small, _ = _twins(factory)
     x = torch.tensor([np.pi, 0.0])
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
-        with one_torch_thread():
-            for step in range(8):
-                if step == 3:
-                    for c in (ahead, inline):
-                        c.generator.manual_seed(11)
-                if step == 5:
-                    for c in (ahead, inline):
-                        torch.rand(3, generator=c.generator)
-                if step == 6:
-                    for c in (ahead, inline):
-                        c.reset(seed=4)
-                spare = ahead.noise._buffers[1]
-                a = ahead.command(x)
-                assert torch.equal(a, inline.command(x))
-                # The draw ahead was taken (its buffer is the command's), or dropped.
-                assert (ahead.noise._buffers[0] is spare) == (step not in (0, 3, 5, 6))
-                assert ahead.noise._drawn is not None
-                assert inline.noise._drawn is None
-                x = TASK.dynamics(x[None], a[None])[0]
-            monkeypatch.setattr(noise, "DRAW_AHEAD_MIN_VALUES", 2000 * 15 + 1)  # K T m + 1
-            small.command(x)
-            assert small.noise._drawn is None
-    finally:
-        torch.set_num_threads(threads)
+    torch_threads(2)
+    with one_torch_thread():
+        for step in range(8):
+            if step == 3:
+                for c in (ahead, inline):
+                    c.generator.manual_seed(11)
+            if step == 5:
+                for c in (ahead, inline):
+                    torch.rand(3, generator=c.generator)
+            if step == 6:
+                for c in (ahead, inline):
+                    c.reset(seed=4)
+            spare = ahead.noise._buffers[1]
+            a = ahead.command(x)
+            assert torch.equal(a, inline.command(x))
+            # The draw ahead was taken (its buffer is the command's), or dropped.
+            assert (ahead.noise._buffers[0] is spare) == (step not in (0, 3, 5, 6))
+            assert ahead.noise._drawn is not None
+            assert inline.noise._drawn is None
+            x = TASK.dynamics(x[None], a[None])[0]
+        monkeypatch.setattr(noise, "DRAW_AHEAD_MIN_VALUES", 2000 * 15 + 1)  # K T m + 1
+        small.command(x)
+        assert small.noise._drawn is None
     fresh, _ = _twins(factory)
     fresh.command(x)
     assert fresh.noise._drawn is None
 
 
-def test_a_failing_rollout_leaves_no_draw_running_and_the_stream_intact(monkeypatch):
+def test_a_failing_rollout_leaves_no_draw_running_and_the_stream_intact(monkeypatch, torch_threads):
     """A rollout that raises: the command's draw ahead is completed before the error leaves
     it, so the next command's numbers are the ones it would have drawn anyway."""
     from smppi_gym.control import noise
@@ -730,22 +728,18 @@ def test_a_failing_rollout_leaves_no_draw_running_and_the_stream_intact(monkeypa
 
     ahead, inline = _twins(pendulum_smppi)
     x = torch.tensor([np.pi, 0.0])
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
-        with one_torch_thread():
-            for c in (ahead, inline):
+    torch_threads(2)
+    with one_torch_thread():
+        for c in (ahead, inline):
+            c.command(x)
+            rollout = c._rollout
+
+            def failing(state, actions):
+                raise RuntimeError("model diverged")
+
+            c._rollout = failing
+            with pytest.raises(RuntimeError, match="model diverged"):
                 c.command(x)
-                rollout = c._rollout
-
-                def failing(state, actions):
-                    raise RuntimeError("model diverged")
-
-                c._rollout = failing
-                with pytest.raises(RuntimeError, match="model diverged"):
-                    c.command(x)
-                c._rollout = rollout
-            assert ahead.noise._pending is None and ahead.noise._drawn is not None
-            assert torch.equal(ahead.command(x), inline.command(x))
-    finally:
-        torch.set_num_threads(threads)
+            c._rollout = rollout
+        assert ahead.noise._pending is None and ahead.noise._drawn is not None
+        assert torch.equal(ahead.command(x), inline.command(x))

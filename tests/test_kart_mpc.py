@@ -241,7 +241,9 @@ def test_friction_aware_presets_plan_from_the_friction_ahead(name):
         kart_agent("smppi", env_kwargs=dict(ENV_KWARGS, observation="paper_mu"))
 
 
-def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(monkeypatch):
+def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(
+    monkeypatch, torch_threads
+):
     """The learned kart agent (a blocked fused rollout) runs each act (planning state and
     command) with torch on one thread and its rollout in as many blocks as torch's threads: the
     same actions as without,
@@ -273,16 +275,12 @@ def test_the_learned_agent_acts_on_one_torch_thread_with_its_rollout_in_blocks(m
     obs, info = env.reset(seed=0)
     held.reset(seed=3)
     plain.reset(seed=3)
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
-        for _ in range(3):
-            a = held.act(obs, info)
-            assert torch.get_num_threads() == 2
-            np.testing.assert_array_equal(a, plain.act(obs, info))
-            obs, _, _, _, info = env.step(a)
-    finally:
-        torch.set_num_threads(threads)
+    torch_threads(2)
+    for _ in range(3):
+        a = held.act(obs, info)
+        assert torch.get_num_threads() == 2
+        np.testing.assert_array_equal(a, plain.act(obs, info))
+        obs, _, _, _, info = env.step(a)
     env.close()
     assert set(seen) == {(1, 2)} and len(seen) >= 3  # the first command checks shapes too
     assert task_threads == [1, 1, 1]  # the planning state too (an estimator's torch ops)

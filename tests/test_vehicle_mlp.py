@@ -363,7 +363,7 @@ def test_a_model_file_with_a_mismatched_input_size_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("friction", [False, True])
-def test_rollout_in_sample_blocks_on_threads_equals_one_block(monkeypatch, friction):
+def test_rollout_in_sample_blocks_on_threads_equals_one_block(monkeypatch, friction, torch_threads):
     """With torch at 2 threads the CPU rollout splits the samples into 2 blocks run on 2
     threads (torch at 1 thread meanwhile, restored after; inference mode carried over): the
     same totals and the same per-sample running-cost states as one block on one thread."""
@@ -387,19 +387,15 @@ def test_rollout_in_sample_blocks_on_threads_equals_one_block(monkeypatch, frict
         )
         return states[:, 0] ** 2 + t * states[:, 4] + acts[:, 1]
 
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(1)
-        with torch.inference_mode():
-            whole = model.rollout(state, actions, running)
-        assert len(seen) == 1 and len(model._buffers) == 1
-        seen.clear()
-        torch.set_num_threads(2)
-        with torch.inference_mode():
-            blocked = model.rollout(state, actions, running)
-        assert torch.get_num_threads() == 2
-    finally:
-        torch.set_num_threads(threads)
+    torch_threads(1)
+    with torch.inference_mode():
+        whole = model.rollout(state, actions, running)
+    assert len(seen) == 1 and len(model._buffers) == 1
+    seen.clear()
+    torch_threads(2)
+    with torch.inference_mode():
+        blocked = model.rollout(state, actions, running)
+    assert torch.get_num_threads() == 2
     torch.testing.assert_close(blocked, whole, rtol=1e-12, atol=1e-12)
     assert len(seen) == 2 and len(model._buffers) == 2
     calls = sorted(c for per_thread in seen.values() for c in per_thread)
@@ -407,7 +403,7 @@ def test_rollout_in_sample_blocks_on_threads_equals_one_block(monkeypatch, frict
 
 
 @pytest.mark.parametrize("variant", ["friction", "paper", None])
-def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant):
+def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant, torch_threads):
     """On the CPU in float32 the hidden layers run through oneDNN's fused linear + ReLU (the
     last one with weights and input swapped, so its output is feature-major); every planning
     state the cost sees is bit for bit the one of the same layers through torch's ``mm``, on
@@ -429,47 +425,43 @@ def test_the_cpu_float32_rollout_runs_onednn_to_the_bits_of_mm(variant):
     state[3:6] = torch.tensor([10.0, 0.3, 0.1])
     if model.friction:
         state[-5:] = torch.tensor([0.9, 0.6, 0.6, 0.8, 0.0])
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(1)
-        sizes = (1000, 1003)
-        assert min(sizes) >= learned_vehicle.ONEDNN_MIN_SAMPLES
-        for k in sizes:
-            actions = torch.as_tensor(
-                rng.normal(size=(k, 12, 2)) * [0.3, 2.0] + [0.0, 11.0], dtype=torch.float32
-            )
-            seen: dict[str, list[torch.Tensor]] = {"onednn": [], "mm": []}
-            for name, linear in (
-                ("onednn", learned_vehicle._LINEAR_ONEDNN),
-                ("mm", learned_vehicle._LINEAR_MM),
-            ):
-                model._linear = linear
+    torch_threads(1)
+    sizes = (1000, 1003)
+    assert min(sizes) >= learned_vehicle.ONEDNN_MIN_SAMPLES
+    for k in sizes:
+        actions = torch.as_tensor(
+            rng.normal(size=(k, 12, 2)) * [0.3, 2.0] + [0.0, 11.0], dtype=torch.float32
+        )
+        seen: dict[str, list[torch.Tensor]] = {"onednn": [], "mm": []}
+        for name, linear in (
+            ("onednn", learned_vehicle._LINEAR_ONEDNN),
+            ("mm", learned_vehicle._LINEAR_MM),
+        ):
+            model._linear = linear
 
-                def record(states, acts, t, seen_here=seen[name]):
-                    seen_here.append(states.clone())
-                    return states[:, 0]
+            def record(states, acts, t, seen_here=seen[name]):
+                seen_here.append(states.clone())
+                return states[:, 0]
 
-                with torch.inference_mode():
-                    model.rollout(state, actions, record)
-            onednn, mm = torch.stack(seen["onednn"]), torch.stack(seen["mm"])
-            assert torch.isfinite(onednn).all() and onednn.abs().max() > 1.0
-            assert torch.equal(onednn, mm)
+            with torch.inference_mode():
+                model.rollout(state, actions, record)
+        onednn, mm = torch.stack(seen["onednn"]), torch.stack(seen["mm"])
+        assert torch.isfinite(onednn).all() and onednn.abs().max() > 1.0
+        assert torch.equal(onednn, mm)
 
-        def refuse(*args):
-            raise AssertionError("oneDNN called")
+    def refuse(*args):
+        raise AssertionError("oneDNN called")
 
-        # A block below ONEDNN_MIN_SAMPLES takes the mm.
-        model._linear = (refuse, refuse)
-        small = learned_vehicle.ONEDNN_MIN_SAMPLES - 1
-        with torch.inference_mode():
-            model.rollout(state, actions[:small], lambda s, a, t: s[:, 0])
-            with pytest.raises(AssertionError, match="oneDNN called"):
-                model.rollout(state, actions[: small + 1], lambda s, a, t: s[:, 0])
-    finally:
-        torch.set_num_threads(threads)
+    # A block below ONEDNN_MIN_SAMPLES takes the mm.
+    model._linear = (refuse, refuse)
+    small = learned_vehicle.ONEDNN_MIN_SAMPLES - 1
+    with torch.inference_mode():
+        model.rollout(state, actions[:small], lambda s, a, t: s[:, 0])
+        with pytest.raises(AssertionError, match="oneDNN called"):
+            model.rollout(state, actions[: small + 1], lambda s, a, t: s[:, 0])
 
 
-def test_map_blocks_restores_the_thread_count_when_a_block_raises():
+def test_map_blocks_restores_the_thread_count_when_a_block_raises(torch_threads):
     import smppi_gym.parallel as parallel
 
     def fn(i, start, stop):
@@ -477,46 +469,38 @@ def test_map_blocks_restores_the_thread_count_when_a_block_raises():
             raise RuntimeError("block 1 failed")
         return start, stop
 
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
-        assert parallel.map_blocks(fn, 10, 1) == [(0, 10)]
-        with pytest.raises(RuntimeError, match="block 1 failed"):
-            parallel.map_blocks(fn, 10, 2)
-        assert torch.get_num_threads() == 2
-        assert parallel.map_blocks(lambda i, a, b: (i, a, b), 10, 3) == [
-            (0, 0, 3),
-            (1, 3, 6),
-            (2, 6, 10),
-        ]
-    finally:
-        torch.set_num_threads(threads)
+    torch_threads(2)
+    assert parallel.map_blocks(fn, 10, 1) == [(0, 10)]
+    with pytest.raises(RuntimeError, match="block 1 failed"):
+        parallel.map_blocks(fn, 10, 2)
+    assert torch.get_num_threads() == 2
+    assert parallel.map_blocks(lambda i, a, b: (i, a, b), 10, 3) == [
+        (0, 0, 3),
+        (1, 3, 6),
+        (2, 6, 10),
+    ]
 
 
-def test_one_torch_thread_holds_torch_at_one_and_keeps_the_block_count(monkeypatch):
+def test_one_torch_thread_holds_torch_at_one_and_keeps_the_block_count(monkeypatch, torch_threads):
     """Inside, torch runs on one thread while fused rollouts still split into as many blocks as
     torch had threads; nested it changes nothing; the count comes back, after an error too."""
     import smppi_gym.parallel as parallel
 
     monkeypatch.setattr(parallel, "MIN_BLOCK_SAMPLES", 8)
     cpu = torch.device("cpu")
-    threads = torch.get_num_threads()
-    try:
-        torch.set_num_threads(2)
+    torch_threads(2)
+    assert parallel.blocks_for(100, cpu) == 2
+    with parallel.one_torch_thread():
+        assert torch.get_num_threads() == 1
         assert parallel.blocks_for(100, cpu) == 2
+        assert parallel.blocks_for(12, cpu) == 1  # no block under MIN_BLOCK_SAMPLES
         with parallel.one_torch_thread():
-            assert torch.get_num_threads() == 1
-            assert parallel.blocks_for(100, cpu) == 2
-            assert parallel.blocks_for(12, cpu) == 1  # no block under MIN_BLOCK_SAMPLES
-            with parallel.one_torch_thread():
-                assert torch.get_num_threads() == 1 and parallel.blocks_for(100, cpu) == 2
-            assert torch.get_num_threads() == 1  # the inner exit does not restore
-        assert torch.get_num_threads() == 2
-        with pytest.raises(RuntimeError, match="inside"):
-            with parallel.one_torch_thread():
-                raise RuntimeError("inside")
-        assert torch.get_num_threads() == 2
-        torch.set_num_threads(1)
-        assert parallel.blocks_for(100, cpu) == 1
-    finally:
-        torch.set_num_threads(threads)
+            assert torch.get_num_threads() == 1 and parallel.blocks_for(100, cpu) == 2
+        assert torch.get_num_threads() == 1  # the inner exit does not restore
+    assert torch.get_num_threads() == 2
+    with pytest.raises(RuntimeError, match="inside"):
+        with parallel.one_torch_thread():
+            raise RuntimeError("inside")
+    assert torch.get_num_threads() == 2
+    torch_threads(1)
+    assert parallel.blocks_for(100, cpu) == 1
