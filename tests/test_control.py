@@ -624,9 +624,10 @@ def test_smppi_explores_with_the_larger_zero_mean_share_for_the_first_steps_only
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("shape", [(1000, 40, 2), (301, 15, 1), (3, 2, 1)])
 def test_the_chunked_draw_is_one_draw_of_the_generator(shape, dtype):
-    """GaussianNoise fills its buffer chunk by chunk; the numbers are those of one ``randn`` of
-    the whole shape from the same generator, scaled by each action's std, and the generator
-    ends where that draw leaves it (sizes that are and are not multiples of 16 m)."""
+    """A command's draw with no thread spare (one fill over the chunk edges): the numbers are
+    those of one ``randn`` of the whole shape from the same generator, scaled by each action's
+    std, and the generator ends where that draw leaves it (sizes that are and are not
+    multiples of 16 m); the chunk by chunk fill is the next test's."""
     from smppi_gym.control.noise import GaussianNoise
 
     m = shape[2]
